@@ -1,0 +1,1 @@
+"""Agents: all share one pure interface (see ``aifdrive.agents.base.Agent``)."""
