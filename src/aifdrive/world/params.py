@@ -7,11 +7,11 @@ and raises ``ValueError`` naming the parameter and its allowed range, before any
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
-import jax
+from aifdrive import config
+from aifdrive.config import ranged
 
 # Behaviour modes of the pedestrian (paper appendix B). Ids are what the world state carries.
 MODES = ("hesitant", "deceptive_accelerating", "turning_back", "sudden_stop", "sudden_appearance")
@@ -33,9 +33,7 @@ def mode_id(mode: str | int) -> int:
     raise ValueError(f"mode must be one of {', '.join(MODE_NAMES)} (or an id 0-{len(MODE_NAMES) - 1}); got {mode!r}")
 
 
-def _f(default, lo=-math.inf, hi=math.inf, *, open_lo=False, doc=""):
-    """A float field with its allowed range [lo, hi] (or (lo, hi] with ``open_lo``)."""
-    return field(default=default, metadata={"range": (lo, hi), "open_lo": open_lo, "doc": doc})
+_f = ranged
 
 
 @dataclass(frozen=True)
@@ -122,42 +120,30 @@ class EnvParams:
 
     def __post_init__(self):
         # Validate only when built from concrete Python numbers (not when JAX rebuilds it from tracers).
-        values = [getattr(self, f.name) for f in fields(self)]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        if config.is_concrete(self):
             validate(self)
 
     def replace(self, **changes) -> "EnvParams":
-        unknown = set(changes) - {f.name for f in fields(self)}
-        if unknown:
-            raise ValueError(f"unknown world parameter(s): {', '.join(sorted(unknown))}")
         if "mode" in changes:
             changes["mode"] = mode_id(changes["mode"])
-        return dataclasses.replace(self, **changes)
+        return config.replace(self, **changes)
 
     @property
     def mode_name(self) -> str:
         return MODE_NAMES[int(self.mode)]
 
     def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return config.to_dict(self)
 
 
-jax.tree_util.register_dataclass(EnvParams)
+config.register(EnvParams)
 
 _PAIRS = [(n[: -len("_lo" + s)], s) for n in EnvParams.__dataclass_fields__ for s in ("_m", "_s", "_mps", "_mps2") if n.endswith("_lo" + s)]
 
 
 def validate(p: EnvParams) -> None:
     """Raise ValueError naming the first parameter outside its allowed range."""
-    for f in fields(p):
-        v = getattr(p, f.name)
-        lo, hi = f.metadata["range"]
-        if isinstance(v, float) and not math.isfinite(v):
-            raise ValueError(f"{f.name} must be a finite number; got {v}")
-        bad_lo = v <= lo if f.metadata.get("open_lo") else v < lo
-        if bad_lo or v > hi:
-            left = "(" if f.metadata.get("open_lo") else "["
-            raise ValueError(f"{f.name} must be in {left}{lo}, {hi}]; got {v}")
+    config.check_ranges(p)
     for base, suffix in _PAIRS:
         lo_v, hi_v = getattr(p, f"{base}_lo{suffix}"), getattr(p, f"{base}_hi{suffix}")
         if lo_v > hi_v:

@@ -1,0 +1,58 @@
+"""Parameter dataclasses: ranged fields and validation shared by every parameter pytree.
+
+A parameter class is a frozen dataclass registered with ``jax.tree_util.register_dataclass``.
+Numeric fields are pytree leaves (so sweeps can vmap over them); fields marked ``static`` change
+shapes or code paths and are pytree metadata. Constructing a class from concrete Python values
+validates every field against its range and raises ``ValueError`` naming the field, before any compute.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import field, fields
+
+import jax
+
+
+def ranged(default, lo=-math.inf, hi=math.inf, *, open_lo=False, static=False, doc=""):
+    """A field with its allowed range [lo, hi] (or (lo, hi] with ``open_lo``)."""
+    return field(default=default, metadata={"range": (lo, hi), "open_lo": open_lo, "static": static, "doc": doc})
+
+
+def is_concrete(obj) -> bool:
+    """True when every field holds a plain Python number (not a JAX array or tracer)."""
+    return all(isinstance(getattr(obj, f.name), (int, float)) for f in fields(obj))
+
+
+def check_ranges(obj) -> None:
+    """Raise ValueError naming the first field outside its allowed range."""
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if "range" not in f.metadata:
+            continue
+        lo, hi = f.metadata["range"]
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"{f.name} must be a finite number; got {v}")
+        open_lo = f.metadata.get("open_lo")
+        if (v <= lo if open_lo else v < lo) or v > hi:
+            raise ValueError(f"{f.name} must be in {'(' if open_lo else '['}{lo}, {hi}]; got {v}")
+
+
+def replace(obj, **changes):
+    """``dataclasses.replace`` that names unknown fields instead of a TypeError."""
+    unknown = set(changes) - {f.name for f in fields(obj)}
+    if unknown:
+        raise ValueError(f"unknown {type(obj).__name__} field(s): {', '.join(sorted(unknown))}")
+    return dataclasses.replace(obj, **changes)
+
+
+def register(cls):
+    """Register a frozen parameter dataclass as a pytree (static fields as metadata)."""
+    static = [f.name for f in fields(cls) if f.metadata.get("static")]
+    data = [f.name for f in fields(cls) if not f.metadata.get("static")]
+    return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=static)
+
+
+def to_dict(obj) -> dict:
+    return {f.name: getattr(obj, f.name) for f in fields(obj)}
