@@ -129,10 +129,18 @@ def sample(key, params: EnvParams) -> PedState:
 
 def _approach(dist_m, speed_mps, a_max_mps2, dt_s):
     """Signed velocity that reaches a line ``dist_m`` away and stops on it: cruise at ``speed_mps``,
-    brake at ``a_max`` in time, never overshoot within one step."""
+    brake at ``a_max`` in time, never overshoot.
+
+    Exact for the discrete dynamics (velocity changes by at most a_max dt a step, position moves v dt):
+    the largest v from which steps at v, v - a dt, v - 2 a dt, ... cover no more than |dist_m|. The
+    continuous sqrt(2 a d) profile cannot be followed in discrete steps and overshoots by up to ~0.15 m.
+    """
     d = jnp.abs(dist_m)
-    v = jnp.minimum(jnp.minimum(speed_mps, jnp.sqrt(2.0 * a_max_mps2 * d)), d / dt_s)
-    return jnp.sign(dist_m) * v
+    a_dt = a_max_mps2 * dt_s
+    # n = number of full a dt decrements that fit: a dt^2 n (n + 1) / 2 <= d
+    n = jnp.floor(0.5 * (jnp.sqrt(1.0 + 8.0 * d / (a_dt * dt_s)) - 1.0))
+    v_stop = (d / dt_s + a_dt * n * (n + 1.0) / 2.0) / (n + 1.0)
+    return jnp.sign(dist_m) * jnp.minimum(speed_mps, v_stop)
 
 
 def step(key, ped: PedState, ego_x_m, params: EnvParams) -> PedState:
