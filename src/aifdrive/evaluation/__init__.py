@@ -1,0 +1,1 @@
+"""Running episodes and recording them: traces, configs, metrics, experiments."""
