@@ -19,23 +19,26 @@ def box_bounds(center_xy, size_xy):
 
 
 def segment_hits_box(p0_xy, p1_xy, lo_xy, hi_xy):
-    """True where the closed segment p0 -> p1 touches the box [lo, hi] (Liang-Barsky slab test).
+    """True where the closed segment p0 -> p1 touches the box [lo, hi].
 
-    Shapes: p0, p1 (..., 2); lo, hi (2,). Returns bool (...,).
+    Separating-axis test, without divisions (it runs M x N x T times per planning step): the segment
+    misses the box iff their bounding boxes are disjoint or all four box corners lie strictly on one
+    side of the segment's line. Shapes: p0, p1 (..., 2); lo, hi (2,). Returns bool (...,).
     """
-    d = p1_xy - p0_xy
-    small = jnp.abs(d) < _EPS
-    safe_d = jnp.where(small, 1.0, d)
-    t_a = (lo_xy - p0_xy) / safe_d
-    t_b = (hi_xy - p0_xy) / safe_d
-    t_near = jnp.where(small, -jnp.inf, jnp.minimum(t_a, t_b))
-    t_far = jnp.where(small, jnp.inf, jnp.maximum(t_a, t_b))
-    # a coordinate that does not change must already lie inside the slab
-    inside_slab = (p0_xy >= lo_xy) & (p0_xy <= hi_xy)
-    parallel_miss = jnp.any(small & ~inside_slab, axis=-1)
-    t_enter = jnp.maximum(jnp.max(t_near, axis=-1), 0.0)
-    t_exit = jnp.minimum(jnp.min(t_far, axis=-1), 1.0)
-    return (t_enter <= t_exit) & ~parallel_miss
+    p0_xy, p1_xy = jnp.asarray(p0_xy), jnp.asarray(p1_xy)
+    x0, y0, x1, y1 = p0_xy[..., 0], p0_xy[..., 1], p1_xy[..., 0], p1_xy[..., 1]
+    bbox = (
+        (jnp.minimum(x0, x1) <= hi_xy[0]) & (jnp.maximum(x0, x1) >= lo_xy[0])
+        & (jnp.minimum(y0, y1) <= hi_xy[1]) & (jnp.maximum(y0, y1) >= lo_xy[1])
+    )  # fmt: skip
+    dx, dy = x1 - x0, y1 - y0
+    # cross((p1 - p0), (corner - p0)) for the four corners
+    ax, bx = lo_xy[0] - x0, hi_xy[0] - x0
+    ay, by = lo_xy[1] - y0, hi_xy[1] - y0
+    c1, c2, c3, c4 = dx * ay - dy * ax, dx * ay - dy * bx, dx * by - dy * ax, dx * by - dy * bx
+    lo_c = jnp.minimum(jnp.minimum(c1, c2), jnp.minimum(c3, c4))
+    hi_c = jnp.maximum(jnp.maximum(c1, c2), jnp.maximum(c3, c4))
+    return bbox & (lo_c <= 0.0) & (hi_c >= 0.0)
 
 
 def is_visible(eye_xy, point_xy, occ_center_xy, occ_size_xy):

@@ -1,0 +1,114 @@
+"""The active-inference driver: belief updating (RBPF with Conditional Reset) + planning as inference
+(MPPI-CEM minimising expected free energy over a belief augmented by Hypothesis Injection).
+
+    agent = make(env_params, rho_h=0.3, b0=0.8)
+    state = agent.init(key, agent.params)
+    action_mps2, state, info = agent.act(key, state, obs, agent.params)
+
+``act`` is pure and jit-able: a whole episode is one ``lax.scan``, a batch of episodes a ``vmap``.
+``info`` explains the decision: B_t(z_p), the particles, the planned ego trajectory, each EFE term.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from aifdrive import config
+from aifdrive.agents import belief as belief_lib
+from aifdrive.agents import efe, hypotheses, planner
+from aifdrive.agents.base import Agent
+from aifdrive.world.params import EnvParams
+
+
+@dataclass(frozen=True)
+class AIFParams:
+    """Everything the agent assumes and every knob it has; sub-parameters are pytrees themselves."""
+
+    env: EnvParams = field(default_factory=EnvParams)
+    belief: belief_lib.BeliefParams = field(default_factory=belief_lib.BeliefParams)
+    planner: planner.PlannerParams = field(default_factory=planner.PlannerParams)
+    prefs: efe.Preferences = field(default_factory=efe.Preferences)
+    hyp: hypotheses.HypothesisParams = field(default_factory=hypotheses.HypothesisParams)
+
+    def to_dict(self) -> dict:
+        return {f.name: config.to_dict(getattr(self, f.name)) for f in fields(self)}
+
+
+config.register(AIFParams)
+
+# short names for the paper's knobs
+ALIASES = {"particles": "n_particles", "policies": "n_policies"}
+
+
+def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
+    """AIFParams with any field of any sub-parameter set by its name (e.g. ``rho_h=0``, ``b0=0.2``,
+    ``n_particles=300``, ``use_conditional_reset=False``, ``use_epistemic=False``)."""
+    p = AIFParams(env=env or EnvParams())
+    groups = {name: {} for name in ("belief", "planner", "prefs", "hyp")}
+    for key, value in overrides.items():
+        key = ALIASES.get(key, key)
+        owner = [g for g in groups if key in {f.name for f in fields(getattr(p, g))}]
+        if not owner:
+            raise ValueError(f"unknown agent parameter {key!r}")
+        groups[owner[0]][key] = value
+    return config.replace(p, **{g: config.replace(getattr(p, g), **kw) for g, kw in groups.items() if kw})
+
+
+class AIFState(NamedTuple):
+    belief: belief_lib.Belief
+    plan_mps2: jax.Array  # (T, 2) last plan, warm start of the next
+    step: jax.Array  # int
+
+
+def init(key, params: AIFParams) -> AIFState:
+    return AIFState(
+        belief=belief_lib.init(key, params.env, params.belief),
+        plan_mps2=jnp.zeros((params.planner.horizon, 2), jnp.float32),
+        step=jnp.array(0, jnp.int32),
+    )
+
+
+def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, params: AIFParams):
+    """cost_fn for the planner: actions (M, T, 2) -> (G (M,), discounted terms dict of (M,))."""
+
+    def cost_fn(actions_mps2):
+        xy, v, a = planner.rollout_ego(ego_xy_m, ego_v_mps, actions_mps2, params.env)
+        terms = efe.step_terms(xy, v, a, ped_xy_m, ped_weight, params.prefs, params.env)
+        return efe.expected_free_energy(terms, params.prefs)
+
+    return cost_fn
+
+
+def act(key, state: AIFState, obs, params: AIFParams):
+    """Update the belief with ``obs`` (10,), plan, return (action (2,) [m/s^2], state, info)."""
+    k_upd, k_inj, k_roll, k_plan = jax.random.split(key, 4)
+    env, pp = params.env, params.planner
+    bel = belief_lib.update(k_upd, state.belief, obs, env, params.belief)
+    ego_xy, ego_v = obs[0:2], obs[2:4]
+    # B'_t: the planner's temporary copy with injected maneuvers; the belief itself is untouched
+    maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], pp.horizon * env.dt_s, params.hyp)
+    ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env)
+    ped_weight = jnp.exp(bel.log_w) * bel.z
+    cost_fn = plan_costs(ego_xy, ego_v, ped_xy, ped_weight, params)
+    res = planner.plan(k_plan, planner.shift_plan(state.plan_mps2), lambda a: cost_fn(a)[0], pp, env)
+    _, terms = cost_fn(res.actions_mps2[None])
+    planned_xy, _, _ = planner.rollout_ego(ego_xy, ego_v, res.actions_mps2[None], env)
+    info = {
+        "presence_belief": belief_lib.presence_probability(bel),
+        "particles_xy": bel.mean[:, :2],
+        "particles_weight": jnp.exp(bel.log_w),
+        "particles_z": bel.z,
+        "planned_xy": planned_xy[0],
+        "plan_cost": res.cost,
+        "maneuver": maneuver,
+        **{f"efe_{k}": v[0] for k, v in terms.items()},
+    }
+    return res.actions_mps2[0], AIFState(bel, res.actions_mps2, state.step + 1), info
+
+
+def make(env: EnvParams | None = None, **overrides) -> Agent:
+    return Agent(name="active_inference", params=make_params(env, **overrides), init=init, act=act)

@@ -1,0 +1,154 @@
+"""Expected free energy of candidate ego policies (paper eq. for G_k, appendix A).
+
+Per step k of a candidate m:
+
+    G_k = -E_w[log P_d(o_e, o_c)] - H[visibility]
+
+The preference distribution P_d factorises into named terms, each an explicit log-probability
+(Gaussian preferences over speed, lane position and acceleration; Bernoulli preferences over leaving
+the road and over collision). Constants of the log-densities are dropped (they do not change the
+argmin). The epistemic term is the entropy of the predicted visibility o_p, a Bernoulli with
+p = sum_n w_n z_n f_v(ego_k, s_p,k^(n)). G = sum_k gamma^k G_k. Every term has a switch so the
+paper's ablations (and ours) are one flag.
+
+Shapes: M candidates, N particles, T horizon steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+
+from aifdrive import config
+from aifdrive.config import ranged
+from aifdrive.world import geometry, pedestrian
+from aifdrive.world.params import EnvParams
+from aifdrive.world.scenario import occluder
+
+
+@dataclass(frozen=True)
+class Preferences:
+    """P_d, the agent's preferred observations, as log-probabilities (nats)."""
+
+    desired_speed_mps: float = ranged(10.0, 0.0, 50.0, doc="mean of the Gaussian speed preference")
+    speed_std_mps: float = ranged(3.0, 0.0, 50.0, open_lo=True)
+    lane_center_y_m: float = ranged(0.0, -10.0, 10.0)
+    lane_std_m: float = ranged(1.0, 0.0, 10.0, open_lo=True)
+    accel_lon_std_mps2: float = ranged(3.0, 0.0, 50.0, open_lo=True, doc="comfort")
+    accel_lat_std_mps2: float = ranged(1.5, 0.0, 50.0, open_lo=True, doc="comfort")
+    edge_margin_m: float = ranged(0.25, 0.0, 5.0, doc="footprint closer than this to a road edge counts as leaving it")
+    edge_log_prob: float = ranged(-10.0, -1e6, 0.0, doc="log P_d(at the road edge)")
+    collision_log_prob: float = ranged(-300.0, -1e6, 0.0, doc="log P_d(o_c = 1)")
+    safety_margin_m: float = ranged(1.0, 0.0, 10.0, doc="soft collision ramps from 0 at collision_dist+margin to 1 at collision_dist")
+    discount: float = ranged(0.97, 0.0, 1.0, open_lo=True, doc="gamma of G = sum_k gamma^k G_k")
+    epistemic_weight: float = ranged(1.0, 0.0, 1e3, doc="1 is the paper's unweighted entropy")
+    ped_term_stride: int = ranged(2, 1, 100, static=True,
+                                  doc="evaluate the pedestrian terms (collision, visibility) every this many steps")
+    use_progress: bool = ranged(True, static=True)
+    use_lane: bool = ranged(True, static=True)
+    use_edges: bool = ranged(True, static=True)
+    use_comfort: bool = ranged(True, static=True)
+    use_collision: bool = ranged(True, static=True)
+    use_epistemic: bool = ranged(True, static=True)
+
+    def __post_init__(self):
+        if config.is_concrete(self):
+            config.check_ranges(self)
+
+
+config.register(Preferences)
+TERMS = ("progress", "lane", "edges", "comfort", "collision", "epistemic")
+
+
+def _gauss_nll(x, mean, std):
+    """-log N(x; mean, std^2) without its constant."""
+    return 0.5 * jnp.square((x - mean) / std)
+
+
+def ego_terms(ego_xy_m, ego_v_mps, ego_a_mps2, prefs: Preferences, env: EnvParams) -> dict:
+    """-log P_d(o_e) terms that depend on the ego alone. Inputs (M, T, 2) -> dict of (M, T)."""
+    half_w = 0.5 * env.ego_width_m
+    y = ego_xy_m[..., 1]
+    gap = jnp.minimum(y - half_w - env.road_right_edge_y_m, env.road_left_edge_y_m - (y + half_w))
+    at_edge = jnp.clip(1.0 - gap / jnp.maximum(prefs.edge_margin_m, 1e-6), 0.0, 1.0)
+    return {
+        "progress": _gauss_nll(ego_v_mps[..., 0], prefs.desired_speed_mps, prefs.speed_std_mps),
+        "lane": _gauss_nll(y, prefs.lane_center_y_m, prefs.lane_std_m),
+        "edges": -prefs.edge_log_prob * at_edge,
+        "comfort": _gauss_nll(ego_a_mps2[..., 0], 0.0, prefs.accel_lon_std_mps2)
+        + _gauss_nll(ego_a_mps2[..., 1], 0.0, prefs.accel_lat_std_mps2),
+    }
+
+
+def soft_collision(ego_xy_m, ped_xy_m, prefs: Preferences, env: EnvParams):
+    """Predicted o_c in [0, 1] for every (candidate, step, particle): 1 within the collision distance of
+    the footprint, ramping to 0 at ``safety_margin_m`` further out (a smooth surrogate the sampler can
+    climb). ego (M, T, 2), ped (N, T, 2) -> (M, T, N)."""
+    e, p = ego_xy_m[:, :, None, :], jnp.swapaxes(ped_xy_m, 0, 1)[None]
+    dx = jnp.abs(p[..., 0] - e[..., 0]) - 0.5 * env.ego_length_m
+    dy = jnp.abs(p[..., 1] - e[..., 1]) - 0.5 * env.ego_width_m
+    dist = jnp.sqrt(jnp.square(jnp.maximum(dx, 0.0)) + jnp.square(jnp.maximum(dy, 0.0)))
+    return jnp.clip((env.collision_dist_m + prefs.safety_margin_m - dist) / jnp.maximum(prefs.safety_margin_m, 1e-3), 0.0, 1.0)
+
+
+def visibility(ego_xy_m, ped_xy_m, env: EnvParams):
+    """f_v for every (candidate, step, particle). ego (M, T, 2), ped (N, T, 2) -> bool (M, T, N)."""
+    c, s = occluder(env)
+    eye = pedestrian.eye_xy(ego_xy_m, env)
+    return geometry.is_visible(eye[:, :, None], jnp.swapaxes(ped_xy_m, 0, 1)[None], c, s)
+
+
+def pedestrian_probabilities(ego_xy_m, ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams):
+    """P(o_c) and P(o_p) under the planning belief, (M, T) each: sum_n w_n z_n o_c / f_v.
+
+    The M x T x N pairs dominate planning time, so they are evaluated every ``ped_term_stride`` steps
+    (the last step of each block stands for the block). The particle axis is last so the sums run over
+    contiguous memory.
+    """
+    k = prefs.ped_term_stride
+    ego, ped = ego_xy_m[:, k - 1 :: k], ped_xy_m[:, k - 1 :: k]
+    horizon = ego_xy_m.shape[1]
+    zeros = jnp.zeros(ego.shape[:2])
+    p_coll = (soft_collision(ego, ped, prefs, env) * ped_weight).sum(-1) if prefs.use_collision else zeros
+    p_vis = jnp.where(visibility(ego, ped, env), ped_weight, 0.0).sum(-1) if prefs.use_epistemic else zeros
+    full = lambda x: jnp.repeat(x, k, axis=-1)[:, :horizon]
+    return full(p_coll), full(p_vis)
+
+
+def bernoulli_entropy(p):
+    """H[Bernoulli(p)] in nats, safe at 0 and 1."""
+    p = jnp.clip(p, 1e-7, 1.0 - 1e-7)
+    return -(p * jnp.log(p) + (1.0 - p) * jnp.log1p(-p))
+
+
+def step_terms(ego_xy_m, ego_v_mps, ego_a_mps2, ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams) -> dict:
+    """Every named term of G_k, as (M, T), before discounting; switched-off terms are zeros.
+
+    ``ped_weight`` (N,) = w_n z_n: the planning weight of a pedestrian hypothesis (absent ones cannot collide
+    and cannot be seen). The collision term is -E_w[log P_d(o_c)] with a soft o_c; the epistemic term is
+    returned as +H (it enters G with a minus sign).
+    """
+    terms = ego_terms(ego_xy_m, ego_v_mps, ego_a_mps2, prefs, env)
+    p_coll, p_vis = pedestrian_probabilities(ego_xy_m, ped_xy_m, ped_weight, prefs, env)
+    # -E[log P_d(o_c)] = -(p log P(1) + (1 - p) log P(0)); log P(0) = log(1 - e^{log P(1)})
+    log_p1 = prefs.collision_log_prob
+    log_p0 = jnp.log1p(-jnp.exp(jnp.minimum(log_p1, -1e-6)))
+    terms["collision"] = -(p_coll * log_p1 + (1.0 - p_coll) * log_p0) if prefs.use_collision else jnp.zeros_like(p_coll)
+    terms["epistemic"] = prefs.epistemic_weight * bernoulli_entropy(p_vis) if prefs.use_epistemic else jnp.zeros_like(p_vis)
+    for name, on in (("progress", prefs.use_progress), ("lane", prefs.use_lane), ("edges", prefs.use_edges),
+                     ("comfort", prefs.use_comfort)):  # fmt: skip
+        if not on:
+            terms[name] = jnp.zeros_like(terms[name])
+    return terms
+
+
+def expected_free_energy(terms: dict, prefs: Preferences):
+    """G (M,) = sum_k gamma^k G_k, and each named term's discounted sum (M,) for explanation."""
+    horizon = next(iter(terms.values())).shape[-1]
+    disc = prefs.discount ** jnp.arange(horizon, dtype=jnp.float32)
+    sums = {k: v @ disc for k, v in terms.items()}
+    g = sums["progress"] + sums["lane"] + sums["edges"] + sums["comfort"] + sums["collision"] - sums["epistemic"]
+    return g, sums
+
+

@@ -1,0 +1,86 @@
+"""Hypothesis Injection (paper 3.5.1): what-if pedestrian maneuvers for the planner's rollouts only.
+
+A share ``rho_h`` of the planning particles is assigned an abnormal maneuver — Surge (dart across at
+``surge_speed_mps``), Reverse (turn back: the lateral velocity flips), Freeze (stop where it is) —
+starting at an onset time drawn uniformly over the horizon (the worst moment is unknown, so every
+moment is imagined). The other particles follow the belief's own transition model: a standing
+hypothesis starts to cross after an exponential waiting time with the belief's hazard rate.
+Only the planner's temporary copy B'_t is touched: the belief is never modified here.
+
+Pedestrian rollouts do not depend on the ego's candidate policy, so they are drawn once per planning
+step and shared by all M candidates and K CEM iterations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from aifdrive import config
+from aifdrive.agents import belief as belief_lib
+from aifdrive.config import ranged
+from aifdrive.world.params import EnvParams
+
+NORMAL, SURGE, REVERSE, FREEZE = range(4)
+MANEUVERS = ("normal", "surge", "reverse", "freeze")
+
+
+@dataclass(frozen=True)
+class HypothesisParams:
+    rho_h: float = ranged(0.3, 0.0, 1.0, doc="share of planning particles given an abnormal maneuver")
+    surge_speed_mps: float = ranged(8.0, 0.0, 20.0, doc="the fastest pedestrian the agent imagines")
+    p_surge: float = ranged(1 / 3, 0.0, 1.0, doc="share of injected maneuvers that are Surge (rest split Reverse/Freeze)")
+    reverse_speed_mps: float = ranged(2.0, 0.0, 20.0, doc="speed of a Reverse when the particle stands still")
+    use_hypothesis_injection: bool = ranged(True, static=True)
+
+    def __post_init__(self):
+        if config.is_concrete(self):
+            config.check_ranges(self)
+
+
+config.register(HypothesisParams)
+
+
+def inject(key, n: int, horizon_s, hp: HypothesisParams):
+    """Maneuver per particle (N,) int and its onset time [s] (N,). Exactly round(rho_h N) particles,
+    chosen at random, get an abnormal maneuver; its kind is Surge with p_surge, else Reverse or Freeze."""
+    k_pick, k_kind, k_rev, k_onset = jax.random.split(key, 4)
+    n_inj = jnp.round(hp.rho_h * n) if hp.use_hypothesis_injection else 0
+    chosen = jnp.argsort(jax.random.uniform(k_pick, (n,))) < n_inj
+    surge = jax.random.uniform(k_kind, (n,)) < hp.p_surge
+    kind = jnp.where(surge, SURGE, jnp.where(jax.random.bernoulli(k_rev, 0.5, (n,)), REVERSE, FREEZE))
+    maneuver = jnp.where(chosen, kind, NORMAL)
+    onset_s = jax.random.uniform(k_onset, (n,), maxval=horizon_s)
+    return maneuver.astype(jnp.int32), onset_s
+
+
+def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon: int, hp: HypothesisParams,
+                      bparams, env: EnvParams):  # fmt: skip
+    """Mean trajectories of every planning particle. Returns positions (N, T, 2) at steps 1..T.
+
+    Normal particles that stand still start crossing after an Exp(hazard) waiting time (one draw per
+    planning step); injected ones switch to their maneuver at ``onset_s``.
+    """
+    n = belief.mean.shape[0]
+    wait_s = jax.random.exponential(key, (n,)) / jnp.maximum(bparams.hazard_per_s, 1e-9)
+    normal_onset = jnp.where(belief.crossing, 0.0, wait_s)
+    vy_now = belief.mean[:, 3]
+    rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
+
+    def body(mean, k):
+        t_s = (k + 1) * env.dt_s
+        started = t_s >= onset_s
+        # a maneuver that has not started keeps the belief's own crossing state
+        crossing = jnp.select([maneuver == NORMAL, started], [t_s >= normal_onset, jnp.ones_like(started)], belief.crossing)
+        speed = jnp.select(
+            [maneuver == NORMAL, ~started, maneuver == SURGE, maneuver == REVERSE],
+            [belief.cross_speed_mps, belief.cross_speed_mps, jnp.full((n,), hp.surge_speed_mps), rev_speed],
+            jnp.zeros((n,)),  # freeze
+        )
+        mean = belief_lib.mean_dynamics(mean, crossing, speed, bparams, env)
+        return mean, mean[:, :2]
+
+    _, pos = jax.lax.scan(body, belief.mean, jnp.arange(horizon))
+    return jnp.swapaxes(pos, 0, 1)

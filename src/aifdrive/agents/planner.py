@@ -1,0 +1,114 @@
+"""MPPI-CEM: sample M action sequences, refit a Gaussian to the elites K times, then take the
+MPPI average with weights exp(-G / lambda) (paper section 3.5).
+
+The planner knows nothing of pedestrians: it minimises any ``cost_fn(actions (M, T, 2)) -> (G (M,), aux)``.
+Sequences are perturbed with noise drawn at knots every ``knot_every`` steps and interpolated linearly
+(smooth, low-dimensional exploration), around a mean warm-started from the previous plan shifted by one step.
+Candidates are clipped to the ego's acceleration limits before they are scored, so the plan is feasible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from aifdrive import config
+from aifdrive.config import ranged
+from aifdrive.world.params import EnvParams
+from aifdrive.world.scenario import clip_action, ego_step
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    n_policies: int = ranged(100, 2, 100_000, static=True, doc="M, candidate action sequences per CEM iteration")
+    horizon: int = ranged(40, 1, 1000, static=True, doc="T, steps")
+    cem_iters: int = ranged(8, 0, 100, static=True, doc="K, CEM refits before the MPPI average")
+    n_elites: int = ranged(10, 1, 100_000, static=True, doc="elites of each CEM refit")
+    knot_every: int = ranged(5, 1, 1000, static=True, doc="steps between noise knots")
+    temperature: float = ranged(1.0, 0.0, 1e6, open_lo=True, doc="lambda of the MPPI weights exp(-G/lambda)")
+    init_std_lon_mps2: float = ranged(2.0, 0.0, 50.0, open_lo=True)
+    init_std_lat_mps2: float = ranged(1.0, 0.0, 50.0, open_lo=True)
+    min_std_mps2: float = ranged(0.05, 0.0, 50.0, doc="floor of the refitted std")
+    cem_smoothing: float = ranged(0.2, 0.0, 1.0, doc="share of the old mean/std kept at each refit")
+
+    def __post_init__(self):
+        if config.is_concrete(self):
+            config.check_ranges(self)
+            if self.n_elites > self.n_policies:
+                raise ValueError(f"n_elites must be at most n_policies ({self.n_policies}); got {self.n_elites}")
+
+
+config.register(PlannerParams)
+
+
+class PlanResult(NamedTuple):
+    actions_mps2: jax.Array  # (T, 2) the MPPI plan
+    cost: jax.Array  # () G of the plan's sample set's best candidate
+    std_mps2: jax.Array  # (T, 2) final sampling std
+    weights: jax.Array  # (M,) MPPI weights of the last sample set
+
+
+def rollout_ego(xy_m, v_mps, actions_mps2, env: EnvParams):
+    """Ego states along action sequences. xy, v (2,); actions (M, T, 2) -> xy, v, a each (M, T, 2)."""
+    m = actions_mps2.shape[0]
+
+    def body(carry, a):
+        xy, v = carry
+        xy, v, acc = ego_step(xy, v, a, env)
+        return (xy, v), (xy, v, acc)
+
+    init = (jnp.broadcast_to(xy_m, (m, 2)), jnp.broadcast_to(v_mps, (m, 2)))
+    _, (xs, vs, accs) = jax.lax.scan(body, init, jnp.swapaxes(actions_mps2, 0, 1))
+    return jnp.swapaxes(xs, 0, 1), jnp.swapaxes(vs, 0, 1), jnp.swapaxes(accs, 0, 1)
+
+
+def smooth_noise(key, m: int, horizon: int, knot_every: int):
+    """Standard normal noise (m, T, 2) drawn at knots and linearly interpolated between them."""
+    n_knots = -(-horizon // knot_every) + 1
+    knots = jax.random.normal(key, (m, n_knots, 2))
+    pos = jnp.arange(horizon) / knot_every
+    lo = jnp.floor(pos).astype(jnp.int32)
+    frac = (pos - lo)[None, :, None]
+    return knots[:, lo] * (1.0 - frac) + knots[:, lo + 1] * frac
+
+
+def initial_std(pp: PlannerParams):
+    return jnp.broadcast_to(jnp.array([pp.init_std_lon_mps2, pp.init_std_lat_mps2]), (pp.horizon, 2))
+
+
+def shift_plan(actions_mps2):
+    """Warm start: drop the executed first action, repeat the last. (T, 2) -> (T, 2)."""
+    return jnp.concatenate([actions_mps2[1:], actions_mps2[-1:]], axis=0)
+
+
+def _sample(key, mean, std, pp: PlannerParams, env: EnvParams):
+    noise = smooth_noise(key, pp.n_policies, pp.horizon, pp.knot_every)
+    noise = noise.at[0].set(0.0)  # keep the current mean among the candidates
+    return clip_action(mean[None] + std[None] * noise, env)
+
+
+def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams) -> PlanResult:
+    """One planning step. mean (T, 2) warm start; cost_fn(actions (M, T, 2)) -> G (M,)."""
+    std = initial_std(pp)
+
+    def cem_iter(carry, k):
+        mean, std = carry
+        cand = _sample(k, mean, std, pp, env)
+        cost = cost_fn(cand)
+        _, idx = jax.lax.top_k(-cost, pp.n_elites)
+        elites = cand[idx]
+        a = pp.cem_smoothing
+        new_mean = a * mean + (1 - a) * elites.mean(0)
+        new_std = jnp.maximum(a * std + (1 - a) * elites.std(0), pp.min_std_mps2)
+        return (new_mean, new_std), None
+
+    keys = jax.random.split(key, pp.cem_iters + 1)
+    (mean, std), _ = jax.lax.scan(cem_iter, (mean_mps2, std), keys[:-1])
+    cand = _sample(keys[-1], mean, std, pp, env)
+    cost = cost_fn(cand)
+    w = jax.nn.softmax(-(cost - cost.min()) / pp.temperature)
+    actions = clip_action(jnp.einsum("m,mtc->tc", w, cand), env)
+    return PlanResult(actions_mps2=actions, cost=cost.min(), std_mps2=std, weights=w)

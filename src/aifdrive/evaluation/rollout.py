@@ -1,0 +1,78 @@
+"""Episodes of any agent in the world: one episode is one ``lax.scan``, a batch is ``vmap`` of it.
+
+The world freezes once an episode terminates, so a fixed ``max_steps`` scan is exact; ``alive`` marks
+the steps that belong to the episode. Per-episode metrics follow the paper (section 4.1.2).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from aifdrive.agents.base import Agent
+from aifdrive.world import scenario
+from aifdrive.world.params import EnvParams
+
+
+class Episode(NamedTuple):
+    """Per-step arrays (leading axis: step 0..max_steps, step 0 = the initial state)."""
+
+    state: scenario.EnvState
+    obs: jax.Array  # (S+1, 10)
+    action_mps2: jax.Array  # (S+1, 2) action taken in that state (0 at the final state)
+    alive: jax.Array  # (S+1,) the state belongs to the episode (up to and including its last state)
+    info: dict  # agent info per step, (S+1, ...) (empty when not kept)
+
+
+def episode(key, agent: Agent, env: EnvParams, *, keep_info: bool = True, max_steps: int | None = None) -> Episode:
+    """Run one episode as a scan. Pure: jit it with ``agent`` and ``env`` closed over or as arguments."""
+    n = int(max_steps if max_steps is not None else env.max_steps)
+    k_reset, k_init, k_loop = jax.random.split(key, 3)
+    obs0, s0 = scenario.reset(k_reset, env)
+    a0 = agent.init(k_init, agent.params)
+
+    def body(carry, k):
+        obs, s, a_state, done = carry
+        k_act, k_step = jax.random.split(k)
+        action, a_state2, info = agent.act(k_act, a_state, obs, agent.params)
+        obs2, s2, _, term, trunc, _ = scenario.step(k_step, s, action, env)
+        # state s2 belongs to the episode iff it had not ended before this step (the final state does)
+        out = (s, obs, action, ~done, info if keep_info else {})
+        return (obs2, s2, a_state2, done | term | trunc), out
+
+    (obs_f, s_f, _, _), (states, obss, acts, alive_next, infos) = jax.lax.scan(
+        body, (obs0, s0, a0, jnp.array(False)), jax.random.split(k_loop, n)
+    )
+    cat = lambda xs, x: jnp.concatenate([xs, x[None]], axis=0)
+    states = jax.tree.map(cat, states, s_f)
+    last_info = jax.tree.map(lambda v: jnp.zeros_like(v[0]), infos)
+    return Episode(
+        state=states,
+        obs=cat(obss, obs_f),
+        action_mps2=cat(acts, jnp.zeros(2, acts.dtype)),
+        alive=jnp.concatenate([jnp.ones(1, bool), alive_next]),
+        info=jax.tree.map(cat, infos, last_info),
+    )
+
+
+def metrics(ep: Episode, env: EnvParams) -> dict:
+    """Outcome of one episode: collided, passed, timed_out, pass_time_s (nan unless passed),
+    min_distance_m (footprint to pedestrian; inf without one), min_ttc_s (capped)."""
+    s = ep.state
+    alive = ep.alive
+    collided = jnp.any(s.collided & alive)
+    passed = jnp.any(s.reached_goal & alive)
+    n_steps = jnp.sum(alive) - 1  # steps taken
+    dist = jax.vmap(scenario.ped_distance_m, in_axes=(0, 0, None))(s.ego_xy_m, s.ped, env)
+    ttc = jax.vmap(scenario.ttc_s, in_axes=(0, None))(s, env)
+    return {
+        "collided": collided,
+        "passed": passed,
+        "timed_out": ~collided & ~passed,
+        "pass_time_s": jnp.where(passed, n_steps * env.dt_s, jnp.nan),
+        "min_distance_m": jnp.min(jnp.where(alive, dist, jnp.inf)),
+        "min_ttc_s": jnp.min(jnp.where(alive, ttc, env.ttc_cap_s)),
+        "n_steps": n_steps,
+    }

@@ -1,0 +1,102 @@
+"""MPPI-CEM on toy costs; EFE terms and their switches."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from aifdrive.agents import efe, planner
+from aifdrive.world.params import make_params
+
+ENV = make_params("none")
+PP = planner.PlannerParams(n_policies=64, horizon=20, cem_iters=6, n_elites=8)
+
+
+def _quadratic(target):
+    return lambda a: jnp.sum(jnp.square(a - target), axis=(1, 2))
+
+
+@pytest.fixture(scope="module")
+def toy_plan():
+    target = jnp.array([1.0, -0.5])
+    fn = jax.jit(lambda k, m: planner.plan(k, m, _quadratic(target), PP, ENV))
+    return target, fn(jax.random.PRNGKey(0), jnp.zeros((PP.horizon, 2)))
+
+
+def test_finds_the_optimum_of_a_toy_cost(toy_plan):
+    target, res = toy_plan
+    np.testing.assert_allclose(np.asarray(res.actions_mps2).mean(0), np.asarray(target), atol=0.1)
+    assert float(jnp.abs(res.actions_mps2 - target).max()) < 0.5
+
+
+def test_cem_refit_shrinks_the_std(toy_plan):
+    _, res = toy_plan
+    assert bool(jnp.all(res.std_mps2 < planner.initial_std(PP)))
+
+
+def test_plan_respects_the_ego_limits():
+    # the optimum lies outside the limits: the plan sits on them
+    res = planner.plan(jax.random.PRNGKey(1), jnp.zeros((PP.horizon, 2)), _quadratic(jnp.array([-50.0, 50.0])), PP, ENV)
+    a = np.asarray(res.actions_mps2)
+    assert a[:, 0].min() >= ENV.ego_accel_lon_min_mps2 - 1e-6 and a[:, 1].max() <= ENV.ego_accel_lat_max_mps2 + 1e-6
+    assert a[:, 0].mean() < -2.5 and a[:, 1].mean() > 0.5  # pushed towards the binding limits
+
+
+def test_mppi_weights_are_a_distribution(toy_plan):
+    _, res = toy_plan
+    assert abs(float(res.weights.sum()) - 1.0) < 1e-5 and bool(jnp.all(res.weights >= 0))
+
+
+def test_smooth_noise_interpolates_between_knots():
+    n = planner.smooth_noise(jax.random.PRNGKey(0), 3, 20, 5)
+    assert n.shape == (3, 20, 2)
+    second_diff = jnp.diff(n, 2, axis=1)
+    # piecewise linear: second differences vanish except at knots
+    interior = [i for i in range(18) if (i + 1) % 5 != 0]
+    np.testing.assert_allclose(np.asarray(second_diff[:, interior]), 0.0, atol=1e-5)
+
+
+def test_shift_plan_drops_the_executed_action():
+    a = jnp.arange(10.0).reshape(5, 2)
+    np.testing.assert_array_equal(np.asarray(planner.shift_plan(a)), [[2, 3], [4, 5], [6, 7], [8, 9], [8, 9]])
+
+
+def _one_candidate(speed_mps=10.0, y_m=0.0):
+    xy = jnp.stack([jnp.linspace(0.0, 10.0, 10), jnp.full(10, y_m)], -1)[None]
+    v = jnp.stack([jnp.full(10, speed_mps), jnp.zeros(10)], -1)[None]
+    return xy, v, jnp.zeros_like(v)
+
+
+def test_collision_term_counts_only_present_pedestrians():
+    xy, v, a = _one_candidate()
+    ped = jnp.broadcast_to(jnp.array([5.0, 0.0]), (2, 10, 2))  # on the ego's path
+    prefs = efe.Preferences()
+    present = efe.step_terms(xy, v, a, ped, jnp.array([0.5, 0.0]), prefs, ENV)["collision"]
+    absent = efe.step_terms(xy, v, a, ped, jnp.array([0.0, 0.0]), prefs, ENV)["collision"]
+    assert float(present.sum()) > 10 * float(absent.sum()) + 1.0
+
+
+@pytest.mark.parametrize("term", efe.TERMS)
+def test_each_switch_turns_its_term_off(term):
+    xy, v, a = _one_candidate(speed_mps=4.0, y_m=4.2)  # slow, off-lane, at the left edge
+    a = a + 1.0
+    ped = jnp.stack([jnp.full((10,), 6.0), jnp.linspace(-4.0, 3.0, 10)], -1)[None].repeat(2, 0)
+    w = jnp.array([0.5, 0.5])
+    on = efe.step_terms(xy, v, a, ped, w, efe.Preferences(), ENV)
+    off = efe.step_terms(xy, v, a, ped, w, efe.Preferences(**{f"use_{term}": False}), ENV)
+    assert float(jnp.abs(on[term]).sum()) > 0 and float(jnp.abs(off[term]).sum()) == 0
+    for other in set(efe.TERMS) - {term}:
+        np.testing.assert_array_equal(np.asarray(on[other]), np.asarray(off[other]))
+
+
+def test_visibility_entropy_peaks_at_one_half():
+    p = jnp.linspace(0, 1, 101)
+    h = efe.bernoulli_entropy(p)
+    assert int(jnp.argmax(h)) == 50 and float(h[0]) < 1e-5 and abs(float(h[50]) - np.log(2)) < 1e-6
+
+
+def test_bad_planner_parameters_are_refused():
+    with pytest.raises(ValueError, match="n_elites"):
+        planner.PlannerParams(n_policies=10, n_elites=20)
+    with pytest.raises(ValueError, match="temperature"):
+        planner.PlannerParams(temperature=0.0)
