@@ -41,7 +41,7 @@ def test_visibility_matches_brute_force_sampling_of_the_segment():
     assert (hidden_certain | visible_certain).mean() > 0.98  # few grazing cases left undecided
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, database=None)  # no .hypothesis/ folder in the tree
 @given(st.lists(st.floats(-20, 30, allow_nan=False, width=32), min_size=4, max_size=4))
 def test_segment_test_is_symmetric_and_a_zero_length_segment_is_a_point(xs):
     p0, p1 = jnp.array(xs[:2]), jnp.array(xs[2:])
