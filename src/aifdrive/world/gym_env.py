@@ -53,6 +53,7 @@ class OccludedCrossingEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._reset = jax.jit(scenario.reset)
         self._step = jax.jit(scenario.step)
+        self._info_fn = jax.jit(scenario.info)
         self._key = jax.random.PRNGKey(0)
         self._state = None
         self._window = None
@@ -80,7 +81,7 @@ class OccludedCrossingEnv(gym.Env):
         return np.asarray(obs), float(reward), bool(term), bool(trunc), self._info()
 
     def _info(self) -> dict:
-        return {k: np.asarray(v).item() for k, v in scenario.info(self._state, self.params).items()}
+        return {k: np.asarray(v).item() for k, v in self._info_fn(self._state, self.params).items()}
 
     @property
     def state(self) -> scenario.EnvState:
