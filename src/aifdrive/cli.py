@@ -76,5 +76,62 @@ def simulate(
     typer.echo(sim.simulate(mode.value, seed, out, overrides=overrides, gif=gif).summary())
 
 
+@app.command()
+def run(
+    mode: Mode = typer.Option("random", help="pedestrian behaviour mode"),
+    seed: int = typer.Option(0, min=0, help="episode seed"),
+    rho_h: float = typer.Option(0.3, "--rho-h", help="hypothesis injection ratio rho_H in [0, 1]"),
+    b0: float = typer.Option(0.8, help="initial presence belief B0(z_p) in [0, 1]"),
+    particles: int = typer.Option(100, help="N, belief particles"),
+    policies: int = typer.Option(100, help="M, candidate policies per CEM iteration"),
+    out: Path = typer.Option(Path("runs/run"), help="output folder"),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help="world parameter override NAME=VALUE (repeatable)"),
+    gif: bool = typer.Option(True, help="write episode.gif (with the particles drawn)"),
+) -> None:
+    """Run one episode of the active-inference agent: print the outcome, write trace.csv, config.json,
+    episode.png (trajectory, speed, B_t(z_p)) and episode.gif."""
+    from aifdrive.agents import active_inference
+    from aifdrive.evaluation import simulate as sim
+    from aifdrive.evaluation import single
+
+    try:  # every input is checked before anything runs
+        overrides = parse_overrides(param)
+        env, seed = sim.check_inputs(mode.value, seed, out, overrides)
+        agent = active_inference.make(env, rho_h=rho_h, b0=b0, n_particles=particles, n_policies=policies,
+                                      n_elites=max(1, policies // 10))  # fmt: skip
+    except ValueError as err:
+        raise _bad_input(err) from None
+    rec = single.run_episode(agent, env, seed)
+    config = {"agent": agent.name, "mode": mode.value, "seed": seed, "agent_params": agent.params.to_dict()}
+    s = single.write_episode(rec, env, out, config, gif=gif)
+    pt = f"pass time {s['pass_time_s']:.1f} s" if s["passed"] else "no pass"
+    typer.echo(
+        f"{mode.value} ({s['ped_mode']}) seed {seed}: {s['outcome']}, {pt}, min distance {s['min_distance_m']:.2f} m, "
+        f"min TTC {s['min_ttc_s']:.2f} s, planning {s['mean_plan_ms']:.1f} ms/step (compile {s['compile_s']:.0f} s) -> {out}"
+    )
+
+
+@app.command()
+def bench(
+    m: List[int] = typer.Option([100, 200, 400], "--m", help="M values (candidate policies)"),
+    n: List[int] = typer.Option([100, 200, 300, 500], "--n", help="N values (particles)"),
+    repeats: int = typer.Option(50, min=1, help="timed calls per cell, after compile"),
+    json_out: bool = typer.Option(False, "--json", help="print JSON (a list of objects) instead of a table"),
+    all_cores: bool = typer.Option(False, help="let XLA use every core (default: one core, comparable numbers)"),
+) -> None:
+    """Wall-clock time of one full agent step (belief update + planning, K = 8, T = 40) over an M x N grid,
+    beside the paper's RTX 3090 numbers (table 1)."""
+    import json
+
+    from aifdrive.evaluation import bench as b
+
+    if min(m) < 2 or min(n) < 1:
+        raise _bad_input(ValueError("--m values must be >= 2 and --n values >= 1"))
+    if not all_cores:
+        b.pin_to_one_core()
+    rows = [b.time_agent_step(mi, ni, repeats=repeats) for mi in m for ni in n]
+    typer.echo(json.dumps(rows, indent=1) if json_out else b.format_table(rows))
+
+
 if __name__ == "__main__":
     app()

@@ -90,7 +90,7 @@ def act(key, state: AIFState, obs, params: AIFParams):
     bel = belief_lib.update(k_upd, state.belief, obs, env, params.belief)
     ego_xy, ego_v = obs[0:2], obs[2:4]
     # B'_t: the planner's temporary copy with injected maneuvers; the belief itself is untouched
-    maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], pp.horizon * env.dt_s, params.hyp)
+    maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], params.hyp)
     ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env)
     ped_weight = jnp.exp(bel.log_w) * bel.z
     cost_fn = plan_costs(ego_xy, ego_v, ped_xy, ped_weight, params)

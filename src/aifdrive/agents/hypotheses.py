@@ -2,8 +2,8 @@
 
 A share ``rho_h`` of the planning particles is assigned an abnormal maneuver — Surge (dart across at
 ``surge_speed_mps``), Reverse (turn back: the lateral velocity flips), Freeze (stop where it is) —
-starting at an onset time drawn uniformly over the horizon (the worst moment is unknown, so every
-moment is imagined). The other particles follow the belief's own transition model: a standing
+starting now (``onset_window_s = 0``: "what if it darts out right now?", re-asked at every planning
+step) or at an onset drawn uniformly over a window. The other particles follow the belief's own transition model: a standing
 hypothesis starts to cross after an exponential waiting time with the belief's hazard rate.
 Only the planner's temporary copy B'_t is touched: the belief is never modified here.
 
@@ -33,6 +33,7 @@ class HypothesisParams:
     surge_speed_mps: float = ranged(8.0, 0.0, 20.0, doc="the fastest pedestrian the agent imagines")
     p_surge: float = ranged(1 / 3, 0.0, 1.0, doc="share of injected maneuvers that are Surge (rest split Reverse/Freeze)")
     reverse_speed_mps: float = ranged(2.0, 0.0, 20.0, doc="speed of a Reverse when the particle stands still")
+    onset_window_s: float = ranged(0.0, 0.0, 100.0, doc="maneuver onset ~ U(0, window); 0: it starts now")
     use_hypothesis_injection: bool = ranged(True, static=True)
 
     def __post_init__(self):
@@ -43,7 +44,7 @@ class HypothesisParams:
 config.register(HypothesisParams)
 
 
-def inject(key, n: int, horizon_s, hp: HypothesisParams):
+def inject(key, n: int, hp: HypothesisParams):
     """Maneuver per particle (N,) int and its onset time [s] (N,). Exactly round(rho_h N) particles,
     chosen at random, get an abnormal maneuver; its kind is Surge with p_surge, else Reverse or Freeze."""
     k_pick, k_kind, k_rev, k_onset = jax.random.split(key, 4)
@@ -52,7 +53,7 @@ def inject(key, n: int, horizon_s, hp: HypothesisParams):
     surge = jax.random.uniform(k_kind, (n,)) < hp.p_surge
     kind = jnp.where(surge, SURGE, jnp.where(jax.random.bernoulli(k_rev, 0.5, (n,)), REVERSE, FREEZE))
     maneuver = jnp.where(chosen, kind, NORMAL)
-    onset_s = jax.random.uniform(k_onset, (n,), maxval=horizon_s)
+    onset_s = jax.random.uniform(k_onset, (n,), maxval=hp.onset_window_s)
     return maneuver.astype(jnp.int32), onset_s
 
 

@@ -1,0 +1,45 @@
+"""Every driver by name, so evaluation and the CLI select agents with one string."""
+
+from __future__ import annotations
+
+from aifdrive.agents.base import Agent
+from aifdrive.world.params import EnvParams
+
+
+def _active_inference(env, **kw):
+    from aifdrive.agents import active_inference
+
+    return active_inference.make(env, **kw)
+
+
+def _reactive(env, **kw):
+    from aifdrive.agents import reactive
+
+    return reactive.make(env, **kw)
+
+
+def _rule_based(env, **kw):
+    from aifdrive.agents import rule_based
+
+    return rule_based.make(env, **kw)
+
+
+def _ppo_lstm(env, **kw):
+    from aifdrive.agents import ppo_lstm
+
+    return ppo_lstm.make(env, **kw)
+
+
+AGENTS = {
+    "active_inference": _active_inference,
+    "reactive": _reactive,
+    "rule_based": _rule_based,
+    "ppo_lstm": _ppo_lstm,
+}
+
+
+def make(name: str, env: EnvParams, **overrides) -> Agent:
+    """The agent called ``name`` for the world ``env``, with parameters overridden by name."""
+    if name not in AGENTS:
+        raise ValueError(f"agent must be one of {', '.join(AGENTS)}; got {name!r}")
+    return AGENTS[name](env, **overrides)
