@@ -72,15 +72,26 @@ def init(key, params: AIFParams) -> AIFState:
     )
 
 
-def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, params: AIFParams):
-    """cost_fn for the planner: actions (M, T, 2) -> (G (M,), discounted terms dict of (M,))."""
+def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences, env: EnvParams):
+    """cost_fn for the planner: actions (M, T, 2) -> (G (M,), discounted terms dict of (M,)).
+
+    ped_xy_m (N, T, 2) are the pedestrian hypotheses' rollouts, ped_weight (N,) their w_n z_n."""
 
     def cost_fn(actions_mps2):
-        xy, v, a = planner.rollout_ego(ego_xy_m, ego_v_mps, actions_mps2, params.env)
-        terms = efe.step_terms(xy, v, a, ped_xy_m, ped_weight, params.prefs, params.env)
-        return efe.expected_free_energy(terms, params.prefs)
+        xy, v, a = planner.rollout_ego(ego_xy_m, ego_v_mps, actions_mps2, env)
+        terms = efe.step_terms(xy, v, a, ped_xy_m, ped_weight, prefs, env)
+        return efe.expected_free_energy(terms, prefs)
 
     return cost_fn
+
+
+def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp, prefs, env):
+    """Warm-started MPPI-CEM against pedestrian rollouts; returns (PlanResult, terms of the plan, planned xy (T, 2))."""
+    cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env)
+    res = planner.plan(key, planner.shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env)
+    _, terms = cost_fn(res.actions_mps2[None])
+    planned_xy, _, _ = planner.rollout_ego(ego_xy_m, ego_v_mps, res.actions_mps2[None], env)
+    return res, {k: v[0] for k, v in terms.items()}, planned_xy[0]
 
 
 def act(key, state: AIFState, obs, params: AIFParams):
@@ -93,19 +104,16 @@ def act(key, state: AIFState, obs, params: AIFParams):
     maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], params.hyp)
     ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env)
     ped_weight = jnp.exp(bel.log_w) * bel.z
-    cost_fn = plan_costs(ego_xy, ego_v, ped_xy, ped_weight, params)
-    res = planner.plan(k_plan, planner.shift_plan(state.plan_mps2), lambda a: cost_fn(a)[0], pp, env)
-    _, terms = cost_fn(res.actions_mps2[None])
-    planned_xy, _, _ = planner.rollout_ego(ego_xy, ego_v, res.actions_mps2[None], env)
+    res, terms, planned_xy = plan_step(k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env)
     info = {
         "presence_belief": belief_lib.presence_probability(bel),
         "particles_xy": bel.mean[:, :2],
         "particles_weight": jnp.exp(bel.log_w),
         "particles_z": bel.z,
-        "planned_xy": planned_xy[0],
+        "planned_xy": planned_xy,
         "plan_cost": res.cost,
         "maneuver": maneuver,
-        **{f"efe_{k}": v[0] for k, v in terms.items()},
+        **{f"efe_{k}": v for k, v in terms.items()},
     }
     return res.actions_mps2[0], AIFState(bel, res.actions_mps2, state.step + 1), info
 

@@ -34,7 +34,7 @@ class Preferences:
     desired_speed_mps: float = ranged(10.0, 0.0, 50.0, doc="mean of the Gaussian speed preference")
     speed_std_mps: float = ranged(3.0, 0.0, 50.0, open_lo=True)
     goal_log_prob_per_m: float = ranged(-2.0, -1e4, 0.0,
-                                        doc="log P_d per metre still to go to the goal at the horizon's end (cost-to-go)")
+                                        doc="log P_d per metre the horizon ends behind the desired-speed drive (cost-to-go)")
     lane_center_y_m: float = ranged(0.0, -10.0, 10.0)
     lane_std_m: float = ranged(1.0, 0.0, 10.0, open_lo=True)
     accel_lon_std_mps2: float = ranged(3.0, 0.0, 50.0, open_lo=True, doc="comfort")
@@ -74,9 +74,12 @@ def ego_terms(ego_xy_m, ego_v_mps, ego_a_mps2, prefs: Preferences, env: EnvParam
     y = ego_xy_m[..., 1]
     gap = jnp.minimum(y - half_w - env.road_right_edge_y_m, env.road_left_edge_y_m - (y + half_w))
     at_edge = jnp.clip(1.0 - gap / jnp.maximum(prefs.edge_margin_m, 1e-6), 0.0, 1.0)
-    # the horizon ends before the goal: the distance still to go is priced at its last step, so that
-    # waiting (which resolves nothing) is not free beyond the horizon
-    to_go_m = jnp.maximum(env.goal_x_m - ego_xy_m[..., -1, 0], 0.0)
+    # cost-to-go beyond the horizon: the distance the plan ends behind a drive at the desired speed
+    # (towards the goal) is priced at its last step, so waiting, which resolves nothing, is not free;
+    # being ahead earns nothing, so the term does not push the speed above the desired one
+    horizon = ego_xy_m.shape[-2]
+    x_ref_m = jnp.minimum(ego_xy_m[..., 0, 0] + prefs.desired_speed_mps * (horizon - 1) * env.dt_s, env.goal_x_m)
+    to_go_m = jnp.maximum(x_ref_m - ego_xy_m[..., -1, 0], 0.0)
     last = jnp.arange(ego_xy_m.shape[-2]) == ego_xy_m.shape[-2] - 1
     return {
         "progress": _gauss_nll(ego_v_mps[..., 0], prefs.desired_speed_mps, prefs.speed_std_mps)

@@ -1,0 +1,119 @@
+"""The active-inference agent: purity, determinism, hypothesis injection kept out of the belief, switches."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from aifdrive.agents import active_inference, belief as belief_lib, hypotheses
+from aifdrive.evaluation import rollout
+from aifdrive.world import scenario
+from aifdrive.world.params import make_params
+
+SMALL = dict(n_particles=32, n_policies=32, n_elites=4)
+ENV = make_params("sudden_appearance")
+
+
+@pytest.fixture(scope="module")
+def agent():
+    return active_inference.make(ENV, **SMALL)
+
+
+@pytest.fixture(scope="module")
+def act(agent):
+    return jax.jit(agent.act)
+
+
+@pytest.fixture(scope="module")
+def first_step(agent, act):
+    key = jax.random.PRNGKey(3)
+    obs, _ = scenario.reset(key, ENV)
+    state = agent.init(key, agent.params)
+    return key, obs, state, act(key, state, obs, agent.params)
+
+
+def test_act_is_deterministic_for_a_fixed_key(agent, act, first_step):
+    key, obs, state, (a1, s1, i1) = first_step
+    a2, s2, i2 = act(key, state, obs, agent.params)
+    np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
+    for x, y in zip(jax.tree.leaves(s1), jax.tree.leaves(s2)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_action_within_the_ego_limits(first_step):
+    a = np.asarray(first_step[3][0])
+    assert a.shape == (2,) and ENV.ego_accel_lon_min_mps2 <= a[0] <= ENV.ego_accel_lon_max_mps2
+    assert abs(a[1]) <= ENV.ego_accel_lat_max_mps2
+
+
+def test_injected_hypotheses_never_leak_into_the_belief(agent, first_step):
+    key, obs, state, (_, new_state, info) = first_step
+    # the belief the agent keeps is exactly the filter's update: planning touched nothing
+    k_upd = jax.random.split(key, 4)[0]
+    expected = belief_lib.update(k_upd, state.belief, obs, agent.params.env, agent.params.belief)
+    for x, y in zip(jax.tree.leaves(new_state.belief), jax.tree.leaves(expected)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    n_injected = int(np.sum(np.asarray(info["maneuver"]) != hypotheses.NORMAL))
+    assert n_injected == round(agent.params.hyp.rho_h * SMALL["n_particles"])
+    assert not hasattr(new_state.belief, "maneuver")
+
+
+def test_info_explains_the_decision(agent, first_step):
+    info = first_step[3][2]
+    assert abs(float(info["presence_belief"]) - agent.params.belief.b0) < 0.05
+    assert info["particles_xy"].shape == (SMALL["n_particles"], 2)
+    assert info["planned_xy"].shape == (agent.params.planner.horizon, 2)
+    assert all(f"efe_{t}" in info for t in ("progress", "collision", "epistemic"))
+
+
+@pytest.mark.parametrize(
+    "override, check",
+    [
+        (dict(rho_h=0.0), lambda i: np.all(np.asarray(i["maneuver"]) == hypotheses.NORMAL)),
+        (dict(use_hypothesis_injection=False), lambda i: np.all(np.asarray(i["maneuver"]) == hypotheses.NORMAL)),
+        (dict(use_epistemic=False), lambda i: float(i["efe_epistemic"]) == 0.0),
+        (dict(b0=0.0), lambda i: float(i["presence_belief"]) == 0.0 and float(i["efe_collision"]) < 1e-3),
+    ],
+)
+def test_switches_change_what_they_claim(override, check):
+    agent = active_inference.make(ENV, **SMALL, **override)
+    key = jax.random.PRNGKey(3)
+    obs, _ = scenario.reset(key, ENV)
+    _, _, info = jax.jit(agent.act)(key, agent.init(key, agent.params), obs, agent.params)
+    assert check(info)
+
+
+def test_unknown_or_bad_agent_parameters_are_refused():
+    with pytest.raises(ValueError, match="unknown agent parameter"):
+        active_inference.make(ENV, rho=0.3)
+    with pytest.raises(ValueError, match="rho_h"):
+        active_inference.make(ENV, rho_h=1.5)
+    with pytest.raises(ValueError, match="b0"):
+        active_inference.make(ENV, b0=-0.1)
+
+
+@pytest.fixture(scope="module")
+def empty_road_speeds():
+    """Speed profiles on the empty road (the hiding place is empty) with B0 = 0.8 and B0 = 0."""
+    env = make_params("none")
+    out = {}
+    for b0 in (0.8, 0.0):
+        agent = active_inference.make(env, b0=b0, **SMALL)
+        ep = jax.jit(lambda k: rollout.episode(k, agent, env, keep_info=False))(jax.random.PRNGKey(0))
+        out[b0] = (np.asarray(ep.state.ego_xy_m[:, 0]), np.asarray(ep.state.ego_v_mps[:, 0]), np.asarray(ep.alive))
+    return out
+
+
+def test_slows_before_the_truck_and_recovers_once_resolved(empty_road_speeds):
+    x, v, alive = empty_road_speeds[0.8]
+    before = v[(x > -5) & (x < 5) & alive]
+    after = v[(x > 30) & alive]
+    assert before.min() < 8.0, "no caution while the hiding place is unresolved"
+    assert after.max() > before.min() + 1.5, "speed not recovered after passing the truck"
+
+
+def test_zero_presence_belief_is_less_cautious(empty_road_speeds):
+    x8, v8, a8 = empty_road_speeds[0.8]
+    x0, v0, a0 = empty_road_speeds[0.0]
+    near = lambda x, v, a: v[(x > -10) & (x < 10) & a].min()
+    assert near(x0, v0, a0) > near(x8, v8, a8) + 1.0
