@@ -1,0 +1,521 @@
+"""Belief over the hidden pedestrian: a Rao-Blackwellised particle filter with Conditional Reset (paper 3.4).
+
+Each of N particles carries a discrete hypothesis — existence ``z`` in {0, 1}, behaviour ``crossing``
+(standing still / crossing at ``cross_speed_mps``) and its hiding place, the anchor s_p0 — and, given
+it, a Gaussian N(mean, cov) over the pedestrian's kinematics (x, y, vx, vy) kept by a Kalman filter.
+The discrete part is sampled, the continuous part is exact given it (Doucet et al. 2000).
+
+One filter step, ``update(key, belief, obs, env_params, bparams)``:
+
+1. predict: sample crossing onsets / stops (hazards), Kalman-predict every particle;
+2. predicted observation o_p = z & f_v(ego, mean), occlusion resolved o_r = f_v(ego, mean) | f_v(ego, anchor);
+3. conditional reset: where o_p = 0 was observed and o_r = 0, kinematics go back to the anchor;
+4. likelihood P_exist(o_p | z, o_r') [P(x_p | s') P(o_c | s')]^o_p, in log space, with an outlier
+   component and a "birth" hypothesis so that no detection can make every weight vanish;
+5. Kalman correction of the particles that explain the detection;
+6. normalise; systematic resampling (when the ESS is low, and at every detection, when births enter).
+
+Everything is a pure function of explicit pytrees; PRNG keys are passed in. ``docs/model.md`` (section
+"Belief") gives the model, every default and the reason for it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from aifdrive import config
+from aifdrive.config import ranged
+from aifdrive.world import geometry
+from aifdrive.world import scenario
+from aifdrive.world.params import EnvParams
+
+_LOG_2PI = math.log(2.0 * math.pi)
+_JITTER = 1e-6  # [m^2] added to the diagonal after each correction: keeps float32 covariances PD
+
+
+@dataclass(frozen=True)
+class BeliefParams:
+    """What the agent assumes about the pedestrian and how it filters. Units in the names."""
+
+    # -- size and ablation switch (static: change shapes / code paths)
+    n_particles: int = ranged(100, 1, 100_000, static=True, doc="N")
+    use_conditional_reset: bool = ranged(True, static=True, doc="the paper's ablation switch")
+    # -- prior
+    b0: float = ranged(0.8, 0.0, 1.0, doc="B0(z_p): prior probability that a pedestrian is there")
+    hide_depth_m: float = ranged(4.0, 0.0, 50.0, open_lo=True,
+                                 doc="prior hiding places: x in [truck far end, + this], y over the truck's width")  # fmt: skip
+    prior_candidates: int = ranged(16, 1, 1024, static=True,
+                                   doc="rejection sampling of hidden anchors: candidates per particle")  # fmt: skip
+    # -- behaviour (discrete hypotheses)
+    hazard_per_s: float = ranged(1.0, 0.0, 100.0, doc="rate at which a standing pedestrian starts to cross")
+    stop_hazard_per_s: float = ranged(0.2, 0.0, 100.0, doc="rate at which a crossing pedestrian stops")
+    turn_hazard_per_s: float = ranged(0.2, 0.0, 100.0, doc="rate at which a crossing pedestrian turns back")
+    cross_speed_lo_mps: float = ranged(1.0, 0.0, 20.0, doc="crossing speed of a hypothesis ~ U(lo, hi), drawn at onset")
+    cross_speed_hi_mps: float = ranged(8.0, 0.0, 20.0)
+    # -- linear-Gaussian kinematics given the hypothesis
+    vel_relax_s: float = ranged(0.5, 0.0, 100.0, open_lo=True,
+                                doc="velocity relaxes to its target (0 / cross speed) with this time constant")  # fmt: skip
+    accel_noise_std_mps2: float = ranged(3.0, 0.0, 100.0, doc="lateral white-acceleration process noise")
+    lon_accel_noise_std_mps2: float = ranged(0.3, 0.0, 100.0, doc="longitudinal process noise (pedestrians walk across)")
+    init_pos_std_m: float = ranged(0.5, 0.0, 10.0, open_lo=True, doc="position std at the anchor")
+    init_vel_std_mps: float = ranged(0.5, 0.0, 20.0, open_lo=True, doc="velocity std at the anchor")
+    # -- observation model
+    meas_std_m: float = ranged(0.2, 0.0, 10.0, open_lo=True, doc="R = meas_std^2 I; > 0 even for a noiseless world")
+    p_detect: float = ranged(0.99, 0.0, 1.0, open_lo=True, doc="P(o_p=1 | z=1, predicted visible); < 1")
+    p_false_alarm: float = ranged(1e-3, 0.0, 1.0, open_lo=True, doc="P(o_p=1 | z=0, or z=1 predicted hidden); < p_detect")
+    clutter_density_per_m2: float = ranged(2.5e-3, 0.0, 1e3, open_lo=True,
+                                           doc="density of a detection no particle explains (1 / 400 m^2)")  # fmt: skip
+    outlier_prob: float = ranged(0.01, 0.0, 1.0, open_lo=True,
+                                 doc="P(a z=1 particle's detection is off its prediction): floors the likelihood")  # fmt: skip
+    collision_obs_error: float = ranged(0.01, 0.0, 0.5, open_lo=True, doc="P(o_c differs from the predicted collision)")
+    # -- birth: a detection where no particle expected one
+    birth_prob: float = ranged(0.01, 0.0, 1.0, doc="per-step prior of a pedestrian appearing where no particle expected it")
+    birth_fraction: float = ranged(0.05, 0.0, 0.5, static=True, doc="share of particle slots given to births at a detection")
+    birth_vel_std_mps: float = ranged(3.0, 0.0, 20.0, open_lo=True, doc="lateral velocity std of a born particle")
+    # -- resampling
+    resample_ess_frac: float = ranged(0.5, 0.0, 1.0, doc="resample when ESS < this * N (and at every detection)")
+
+    def __post_init__(self):
+        if not isinstance(self.n_particles, int) or isinstance(self.n_particles, bool):
+            raise ValueError(f"n_particles must be an int in [1, 100000]; got {self.n_particles!r}")
+        if not isinstance(self.use_conditional_reset, bool):
+            raise ValueError(f"use_conditional_reset must be a bool; got {self.use_conditional_reset!r}")
+        if config.is_concrete(self):
+            config.check_ranges(self)
+            if self.cross_speed_lo_mps > self.cross_speed_hi_mps:
+                raise ValueError(f"cross_speed_lo_mps ({self.cross_speed_lo_mps}) must not exceed "
+                                 f"cross_speed_hi_mps ({self.cross_speed_hi_mps})")  # fmt: skip
+            for name in ("p_detect", "outlier_prob"):
+                if getattr(self, name) >= 1.0:
+                    raise ValueError(f"{name} must be in (0, 1); got {getattr(self, name)}")
+            if self.p_false_alarm >= self.p_detect:
+                raise ValueError(f"p_false_alarm ({self.p_false_alarm}) must be below p_detect ({self.p_detect})")
+            if self.n_birth >= self.n_particles:
+                raise ValueError(f"birth_fraction ({self.birth_fraction}) leaves no particle for the prior "
+                                 f"with n_particles={self.n_particles}")  # fmt: skip
+
+    @property
+    def n_birth(self) -> int:
+        """Particle slots that births take at a detection (static)."""
+        return 0 if self.birth_fraction == 0 else max(1, round(self.birth_fraction * self.n_particles))
+
+    def replace(self, **changes) -> "BeliefParams":
+        return config.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return config.to_dict(self)
+
+
+config.register(BeliefParams)
+
+
+class Belief(NamedTuple):
+    log_w: jax.Array  # (N,) normalised log-weights (logsumexp == 0)
+    z: jax.Array  # (N,) float32 in {0., 1.}: existence hypothesis z_p
+    mean: jax.Array  # (N, 4) Kalman mean of (x, y, vx, vy) [m, m/s]
+    cov: jax.Array  # (N, 4, 4) Kalman covariance, symmetric positive definite
+    anchor: jax.Array  # (N, 4) s_p0: the particle's hiding place (position, zero velocity)
+    crossing: jax.Array  # (N,) bool: "has started to cross"
+    cross_speed_mps: jax.Array  # (N,) lateral target speed if crossing (< 0: turning back); standing: the one it would start at
+
+
+# ----------------------------------------------------------------------------------------------------
+# Kalman primitives (one particle; vmapped over particles), dynamax linear_gaussian_ssm style
+
+
+def kalman_predict(mean, cov, F, u, Q):
+    """mean (D,), cov (D, D) -> N(F mean + u, F cov F^T + Q)."""
+    return F @ mean + u, F @ cov @ F.T + Q
+
+
+def kalman_condition(mean, cov, y, H, R):
+    """Condition N(mean, cov) on y = H s + v, v ~ N(0, R). Joseph form, symmetrised.
+
+    Shapes: mean (D,), cov (D, D), y (M,), H (M, D), R (M, M). Returns (mean, cov, log N(y; H mean, S)).
+    """
+    S = H @ cov @ H.T + R
+    L = jnp.linalg.cholesky(S)
+    r = y - H @ mean
+    PHt = cov @ H.T
+    K = jax.scipy.linalg.cho_solve((L, True), PHt.T).T  # P H^T S^-1
+    I_KH = jnp.eye(mean.shape[0], dtype=cov.dtype) - K @ H
+    cov_new = I_KH @ cov @ I_KH.T + K @ R @ K.T
+    cov_new = 0.5 * (cov_new + cov_new.T)
+    alpha = jax.scipy.linalg.solve_triangular(L, r, lower=True)
+    ll = -0.5 * (alpha @ alpha) - jnp.sum(jnp.log(jnp.diagonal(L))) - 0.5 * y.shape[0] * _LOG_2PI
+    return mean + K @ r, cov_new, ll
+
+
+def _condition_2d(mean, cov, y, R):
+    """``kalman_condition`` for H = [I2 0] with the 2 x 2 solve written out (fast under vmap on CPU).
+
+    Batched: mean (N, 4), cov (N, 4, 4), y (2,), R (2, 2). Returns (mean, cov, log-likelihood (N,)).
+    """
+    S = cov[:, :2, :2] + R
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    S_inv = jnp.stack([jnp.stack([S[:, 1, 1], -S[:, 0, 1]], -1), jnp.stack([-S[:, 1, 0], S[:, 0, 0]], -1)], -2)
+    S_inv = S_inv / det[:, None, None]
+    r = y - mean[:, :2]
+    PHt = cov[:, :, :2]  # (N, 4, 2)
+    K = PHt @ S_inv  # (N, 4, 2)
+    KH = jnp.concatenate([K, jnp.zeros_like(K)], axis=-1)  # (N, 4, 4)
+    I_KH = jnp.eye(4, dtype=cov.dtype) - KH
+    cov_new = I_KH @ cov @ jnp.swapaxes(I_KH, -1, -2) + K @ R @ jnp.swapaxes(K, -1, -2)
+    cov_new = 0.5 * (cov_new + jnp.swapaxes(cov_new, -1, -2)) + _JITTER * jnp.eye(4, dtype=cov.dtype)
+    maha = jnp.einsum("ni,nij,nj->n", r, S_inv, r)
+    ll = -0.5 * (maha + jnp.log(det)) - _LOG_2PI
+    return mean + jnp.einsum("nij,nj->ni", K, r), cov_new, ll
+
+
+# ----------------------------------------------------------------------------------------------------
+# The model
+
+
+def transition_matrices(bparams: BeliefParams, env_params: EnvParams):
+    """Linear model given the behavioural hypothesis: s' = F s + B v_target + w, w ~ N(0, Q).
+
+    The velocity is a first-order lag towards its target (0 standing, the cross speed crossing; the
+    longitudinal target is always 0) with time constant ``vel_relax_s``, discretised exactly; Q is
+    the discrete white-noise-acceleration model (acceleration constant over a step).
+    Returns F (4, 4), B (4,) (the control input of the scalar lateral target speed), Q (4, 4).
+    """
+    dt, tau = env_params.dt_s, bparams.vel_relax_s
+    a = jnp.exp(-dt / tau)  # velocity retained over a step
+    b = tau * (1.0 - a)  # distance covered per unit of initial velocity
+    z = jnp.zeros_like(a)
+    o = jnp.ones_like(a)
+    F = jnp.stack([
+        jnp.stack([o, z, b, z]), jnp.stack([z, o, z, b]), jnp.stack([z, z, a, z]), jnp.stack([z, z, z, a]),
+    ]).astype(jnp.float32)  # fmt: skip
+    B = jnp.stack([z, dt - b, z, 1.0 - a]).astype(jnp.float32)
+    g_pos, g_vel = 0.5 * dt**2, dt
+    q_lon, q_lat = bparams.lon_accel_noise_std_mps2**2, bparams.accel_noise_std_mps2**2
+    Q = jnp.zeros((4, 4), jnp.float32)
+    for pos, vel, q in ((0, 2, q_lon), (1, 3, q_lat)):
+        Q = Q.at[pos, pos].set(q * g_pos**2).at[vel, vel].set(q * g_vel**2)
+        Q = Q.at[pos, vel].set(q * g_pos * g_vel).at[vel, pos].set(q * g_pos * g_vel)
+    return F, B, Q
+
+
+def target_speed(crossing, cross_speed_mps):
+    """Lateral target speed [m/s] of a behavioural hypothesis. Shapes (...,)."""
+    return jnp.where(crossing, cross_speed_mps, 0.0)
+
+
+def mean_dynamics(mean, crossing, cross_speed_mps, bparams: BeliefParams, env_params: EnvParams):
+    """The Kalman filter's mean transition (no noise): mean (..., 4), crossing (...,), speed (...,) -> (..., 4).
+
+    The planner rolls particles forward with this, so rollouts and filter agree. ``cross_speed_mps``
+    may be any signed lateral target speed (e.g. a Reverse maneuver).
+    """
+    F, B, _ = transition_matrices(bparams, env_params)
+    v_t = target_speed(crossing, cross_speed_mps)
+    return mean @ F.T + v_t[..., None] * B
+
+
+def observation_matrices(bparams: BeliefParams):
+    """H (2, 4) picks the position; R (2, 2) the agent's measurement noise."""
+    H = jnp.eye(2, 4, dtype=jnp.float32)
+    return H, jnp.eye(2, dtype=jnp.float32) * bparams.meas_std_m**2
+
+
+def anchor_cov(bparams: BeliefParams):
+    """(4, 4) covariance of a particle at its anchor (initial and after a reset)."""
+    s = jnp.stack([bparams.init_pos_std_m, bparams.init_pos_std_m, bparams.init_vel_std_mps, bparams.init_vel_std_mps])
+    return jnp.diag(s**2).astype(jnp.float32)
+
+
+def hiding_region(env_params: EnvParams, bparams: BeliefParams):
+    """(lo (2,), hi (2,)) of the prior's box: behind the truck's far end, over its lateral extent."""
+    c, s = scenario.occluder(env_params)
+    lo = jnp.stack([c[0] + 0.5 * s[0], c[1] - 0.5 * s[1]])
+    hi = jnp.stack([c[0] + 0.5 * s[0] + bparams.hide_depth_m, c[1] + 0.5 * s[1]])
+    return lo, hi
+
+
+def fallback_hiding_place(env_params: EnvParams):
+    """(2,) a point just behind the middle of the truck's far face: hidden from anywhere before it."""
+    c, s = scenario.occluder(env_params)
+    return jnp.stack([c[0] + 0.5 * s[0] + 0.05, c[1]])
+
+
+def sample_anchors(key, n: int, ego_xy_m, env_params: EnvParams, bparams: BeliefParams):
+    """n hiding places (n, 2): uniform over ``hiding_region`` restricted to points hidden from ``ego_xy_m``.
+
+    Rejection with ``prior_candidates`` candidates per particle (the first hidden one is kept); a
+    particle whose candidates are all visible takes ``fallback_hiding_place``.
+    """
+    return _anchors_from_uniform(jax.random.uniform(key, (n, bparams.prior_candidates, 2)), ego_xy_m, env_params, bparams)
+
+
+def _anchors_from_uniform(u, ego_xy_m, env_params: EnvParams, bparams: BeliefParams):
+    """``sample_anchors`` given its U(0, 1) draws u (n, C, 2)."""
+    lo, hi = hiding_region(env_params, bparams)
+    cand = lo + u * (hi - lo)
+    hidden = ~scenario.visible(ego_xy_m, cand, env_params)  # (n, C)
+    first = jnp.argmax(hidden, axis=1)
+    pick = jnp.take_along_axis(cand, first[:, None, None], axis=1)[:, 0]
+    return jnp.where(jnp.any(hidden, axis=1)[:, None], pick, fallback_hiding_place(env_params))
+
+
+def init(key, env_params: EnvParams, bparams: BeliefParams, ego_xy_m=None) -> Belief:
+    """B_0: z ~ Bernoulli(b0), drawn systematically (exactly floor or ceil of b0 N particles have z=1,
+    E = b0 N; the anchors are i.i.d., so which indices carry z=1 does not matter), anchors from the
+    prior (hidden from ``ego_xy_m``, default the ego's start), mean = anchor, equal weights."""
+    n, c = bparams.n_particles, bparams.prior_candidates
+    u = jax.random.uniform(key, (n * (2 * c + 1) + 1,))  # one draw: random draws dominate CPU compile time
+    if ego_xy_m is None:
+        ego_xy_m = jnp.array([env_params.ego_x0_m, env_params.ego_y0_m], jnp.float32)
+    z = ((jnp.arange(n) + u[-1]) / n < bparams.b0).astype(jnp.float32)
+    xy = _anchors_from_uniform(u[n : n * (2 * c + 1)].reshape(n, c, 2), ego_xy_m, env_params, bparams)
+    anchor = jnp.concatenate([xy, jnp.zeros((n, 2))], axis=1).astype(jnp.float32)
+    return Belief(
+        log_w=jnp.full((n,), -math.log(n), jnp.float32),
+        z=z,
+        mean=anchor,
+        cov=jnp.broadcast_to(anchor_cov(bparams), (n, 4, 4)),
+        anchor=anchor,
+        crossing=jnp.zeros((n,), bool),
+        cross_speed_mps=_speed_from_uniform(u[:n], bparams),
+    )
+
+
+def _speed_from_uniform(u, bparams: BeliefParams):
+    """U(0, 1) draws -> crossing speeds ~ U(cross_speed_lo, cross_speed_hi)."""
+    return bparams.cross_speed_lo_mps + u * (bparams.cross_speed_hi_mps - bparams.cross_speed_lo_mps)
+
+
+def sample_behaviour(key, crossing, cross_speed_mps, bparams: BeliefParams, env_params: EnvParams):
+    """One step of the behavioural Markov chain. Standing -> crossing with rate ``hazard_per_s``, at a
+    speed drawn at the onset; crossing -> standing with ``stop_hazard_per_s``; crossing -> the same
+    speed the other way (turning back; the speed is signed) with ``turn_hazard_per_s``. Shapes (N,)."""
+    u = jax.random.uniform(key, (4, *crossing.shape))  # one draw for the four events: less to compile
+    p = lambda rate: -jnp.expm1(-rate * env_params.dt_s)
+    onset = ~crossing & (u[0] < p(bparams.hazard_per_s))
+    stop = crossing & (u[1] < p(bparams.stop_hazard_per_s))
+    turn = crossing & ~stop & (u[2] < p(bparams.turn_hazard_per_s))
+    new_speed = _speed_from_uniform(u[3], bparams)
+    speed = jnp.where(onset, new_speed, jnp.where(turn, -cross_speed_mps, cross_speed_mps))
+    crossing = (crossing | onset) & ~stop
+    # a standing particle keeps the (positive) speed it would cross at: the planner imagines its onset
+    return crossing, jnp.where(crossing, speed, jnp.abs(speed))
+
+
+def predict(key, belief: Belief, env_params: EnvParams, bparams: BeliefParams) -> Belief:
+    """Prior belief: sample behaviour transitions, Kalman-predict every particle; weights carried over."""
+    crossing, speed = sample_behaviour(key, belief.crossing, belief.cross_speed_mps, bparams, env_params)
+    # a pedestrian turning back stops once it is back at its refuge (else it would walk on into the
+    # shadow and, there, be immune to every later observation)
+    home = crossing & (speed < 0) & (belief.mean[:, 1] <= belief.anchor[:, 1])
+    crossing, speed = crossing & ~home, jnp.where(home, -speed, speed)
+    F, B, Q = transition_matrices(bparams, env_params)
+    u = target_speed(crossing, speed)[:, None] * B  # (N, 4)
+    mean, cov = jax.vmap(kalman_predict, in_axes=(0, 0, None, 0, None))(belief.mean, belief.cov, F, u, Q)
+    return belief._replace(mean=mean, cov=cov, crossing=crossing, cross_speed_mps=speed)
+
+
+def predicted_observation(belief: Belief, ego_xy_m, env_params: EnvParams):
+    """(o_p, o_r), each (N,) bool: o_p = z & f_v(ego, mean position); o_r = f_v(mean) | f_v(anchor)."""
+    vis_mean = scenario.visible(ego_xy_m, belief.mean[:, :2], env_params)
+    vis_anchor = scenario.visible(ego_xy_m, belief.anchor[:, :2], env_params)
+    return (belief.z > 0.5) & vis_mean, vis_mean | vis_anchor
+
+
+def conditional_reset(belief: Belief, o_p_obs, o_r, bparams: BeliefParams):
+    """Paper eq. (3): where o_p = 0 was observed and o_r = 0, kinematics return to the anchor (mean,
+    the anchor covariance, standing). Returns (belief, reset mask (N,))."""
+    if not bparams.use_conditional_reset:
+        return belief, jnp.zeros_like(o_r)
+    u = ~o_p_obs & ~o_r
+    return belief._replace(
+        mean=jnp.where(u[:, None], belief.anchor, belief.mean),
+        cov=jnp.where(u[:, None, None], anchor_cov(bparams), belief.cov),
+        crossing=belief.crossing & ~u,
+    ), u
+
+
+def p_exist_detect(z, vis_pred, bparams: BeliefParams):
+    """P_exist(o_p=1 | z, o_r', o_p'), (N,): p_detect where a pedestrian is predicted visible
+    (z=1, resolved, its position visible); p_false_alarm where none is (z=0, or z=1 but hidden —
+    unresolved, or anchor resolved while the current position is hidden)."""
+    return jnp.where((z > 0.5) & vis_pred, bparams.p_detect, bparams.p_false_alarm)
+
+
+def _collision_log_lik(pred_collision, o_c, bparams: BeliefParams):
+    return jnp.where(pred_collision == o_c, jnp.log1p(-bparams.collision_obs_error), jnp.log(bparams.collision_obs_error))
+
+
+def _collides(ped_xy_m, ego_xy_m, env_params: EnvParams):
+    d = geometry.point_box_distance(ped_xy_m, ego_xy_m, scenario.ego_size(env_params))
+    return d < env_params.collision_dist_m
+
+
+class Obs(NamedTuple):
+    """The parts of the world's observation vector (10,) the filter uses."""
+
+    ego_xy_m: jax.Array  # (2,)
+    o_p: jax.Array  # bool
+    ped_xy_m: jax.Array  # (2,) measured position (meaningless when not o_p)
+    o_c: jax.Array  # bool
+
+
+def split_obs(obs) -> Obs:
+    obs = jnp.asarray(obs, jnp.float32)
+    return Obs(obs[0:2], obs[6] > 0.5, obs[7:9], obs[9] > 0.5)
+
+
+def _births(u, y, bparams: BeliefParams):
+    """Particles born at the measurement y (2,), one per U(0, 1) draw in u (n_b,): z=1, anchor there,
+    every other one crossing (at a speed from u)."""
+    n_b = u.shape[0]
+    pos_var = bparams.meas_std_m**2
+    cov = jnp.diag(jnp.stack([pos_var, pos_var, bparams.init_vel_std_mps**2, bparams.birth_vel_std_mps**2]))
+    anchor = jnp.concatenate([y, jnp.zeros(2)]).astype(jnp.float32)
+    return Belief(
+        log_w=jnp.zeros((n_b,), jnp.float32),
+        z=jnp.ones((n_b,), jnp.float32),
+        mean=jnp.broadcast_to(anchor, (n_b, 4)),
+        cov=jnp.broadcast_to(cov.astype(jnp.float32), (n_b, 4, 4)),
+        anchor=jnp.broadcast_to(anchor, (n_b, 4)),
+        crossing=jnp.arange(n_b) % 2 == 0,
+        cross_speed_mps=_speed_from_uniform(u, bparams),
+    )
+
+
+def correct(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams) -> Belief:
+    """Correction step of a predicted belief with ``obs`` (10,): reset, likelihood, Kalman, resampling."""
+    return correct_with_info(key, belief, obs, env_params, bparams)[0]
+
+
+def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams):
+    """``correct`` and a dict of diagnostics (scalars): n_reset, ess (before resampling),
+    birth_share (posterior mass given to births), resampled."""
+    o = split_obs(obs)
+    n, n_b = belief.log_w.shape[0], bparams.n_birth
+    u = jax.random.uniform(key, (n + n_b + 1,))  # association (n), births (n_b), resampling offset (1)
+    is_z = belief.z > 0.5
+
+    # (1) predicted observation, (2) conditional reset, (3) predicted observation of the reset state
+    vis_mean = scenario.visible(o.ego_xy_m, belief.mean[:, :2], env_params)
+    vis_anchor = scenario.visible(o.ego_xy_m, belief.anchor[:, :2], env_params)
+    bel, was_reset = conditional_reset(belief, o.o_p, vis_mean | vis_anchor, bparams)
+    vis_pred = jnp.where(was_reset, vis_anchor, vis_mean)  # a reset particle sits on its (hidden) anchor
+    e = p_exist_detect(bel.z, vis_pred, bparams)
+
+    # (4) likelihood. No detection: P_exist(0 | ...) = 1 - e.
+    ll_miss = jnp.log1p(-e)
+    # Detection: z=1 -> e [(1-eps) N(x; H mean, S) + eps clutter]; z=0 -> e clutter; times P(o_c | s').
+    _, R = observation_matrices(bparams)
+    mean_c, cov_c, ll_kf = _condition_2d(bel.mean, bel.cov, o.ped_xy_m, R)
+    log_clutter = jnp.log(bparams.clutter_density_per_m2)
+    ll_track = jnp.log1p(-bparams.outlier_prob) + ll_kf
+    ll_outlier = jnp.log(bparams.outlier_prob) + log_clutter
+    ll_pos_z1 = jnp.logaddexp(ll_track, ll_outlier)  # finite even when ll_kf underflows to -inf
+    ll_pos = jnp.where(is_z, ll_pos_z1, log_clutter)
+    pred_coll = is_z & _collides(bel.mean[:, :2], o.ego_xy_m, env_params)
+    ll_hit = jnp.log(e) + ll_pos + _collision_log_lik(pred_coll, o.o_c, bparams)
+    ll = jnp.where(o.o_p, ll_hit, ll_miss)
+
+    # (5) Kalman correction of the z=1 particles that the sampled association (own pedestrian vs
+    # outlier) gives the detection to
+    p_own = jnp.exp(ll_track - ll_pos_z1)
+    own = o.o_p & is_z & (u[:n] < p_own)
+    bel = bel._replace(
+        mean=jnp.where(own[:, None], mean_c, bel.mean),
+        cov=jnp.where(own[:, None, None], cov_c, bel.cov),
+    )
+
+    # (6) normalise. A detection may also be a pedestrian no particle expected: the birth hypothesis,
+    # prior birth_prob, position uniform at clutter density, detected with p_detect.
+    log_w = bel.log_w + ll
+    log_own = jax.nn.logsumexp(log_w)
+    log_w = log_w - log_own
+    ess = jnp.exp(-jax.nn.logsumexp(2.0 * log_w))
+    use_birth = o.o_p & (n_b > 0) & (bparams.birth_prob > 0)
+    log_birth = (jnp.log(bparams.birth_prob) + jnp.log(bparams.p_detect) + log_clutter
+                 + _collision_log_lik(_collides(o.ped_xy_m, o.ego_xy_m, env_params), o.o_c, bparams))  # fmt: skip
+    log_total = jnp.logaddexp(log_own, log_birth)
+    birth_share = jnp.where(use_birth, jnp.exp(log_birth - log_total), 0.0)
+
+    # systematic resampling at low ESS and at every detection; with births, they take the last n_b
+    # slots (mass birth_share) and the first N - n_b are resampled from the particles (mass 1 - share)
+    resample = (ess < bparams.resample_ess_frac * n) | o.o_p
+    idx = systematic_indices(u[-1], log_w)
+    log_w_res = jnp.full((n,), -math.log(n), jnp.float32)
+    if n_b > 0:
+        idx_part = jnp.pad(systematic_indices(u[-1], log_w, n - n_b), (0, n_b))
+        idx = jnp.where(use_birth, idx_part, idx)
+        log_w_births = jnp.concatenate([
+            jnp.full((n - n_b,), -math.log(n - n_b)) + log_own - log_total,
+            jnp.full((n_b,), -math.log(n_b)) + log_birth - log_total,
+        ])  # fmt: skip
+        log_w_res = jnp.where(use_birth, log_w_births - jax.nn.logsumexp(log_w_births), log_w_res)
+    res = jax.tree.map(lambda a: a[idx], bel)._replace(log_w=log_w_res)
+    if n_b > 0:
+        born = _births(u[n:n + n_b], o.ped_xy_m, bparams)
+        res = jax.tree.map(
+            lambda a, b: a.at[n - n_b:].set(jnp.where(_bcast(use_birth, b), b, a[n - n_b:])), res, born._replace(log_w=res.log_w[n - n_b:])
+        )
+    out = jax.tree.map(lambda r, k: jnp.where(_bcast(resample, r), r, k), res, bel._replace(log_w=log_w))
+    info = {"n_reset": jnp.sum(was_reset), "ess": ess, "birth_share": birth_share, "resampled": resample}
+    return out, info
+
+
+def _bcast(flag, a):
+    return jnp.reshape(flag, (1,) * a.ndim)
+
+
+def update(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams) -> Belief:
+    """One full filter step B_{t-1} -> B_t with obs_t (10,): predict, then correct."""
+    return update_with_info(key, belief, obs, env_params, bparams)[0]
+
+
+def update_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams):
+    """``update`` and the diagnostics of ``correct_with_info``."""
+    k_pred, k_corr = jax.random.split(key)
+    return correct_with_info(k_corr, predict(k_pred, belief, env_params, bparams), obs, env_params, bparams)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Summaries and resampling
+
+
+def presence_probability(belief: Belief):
+    """B_t(z_p) = sum_n w_n z_n (scalar)."""
+    return jnp.sum(jnp.exp(belief.log_w) * belief.z)
+
+
+def pedestrian_estimate(belief: Belief):
+    """Weighted mean (x, y, vx, vy) (4,) of the z=1 particles (zeros when no z=1 mass)."""
+    w = jnp.exp(belief.log_w) * belief.z
+    mass = jnp.sum(w)
+    return jnp.where(mass > 0, jnp.sum(w[:, None] * belief.mean, axis=0) / jnp.maximum(mass, 1e-30), 0.0)
+
+
+def effective_sample_size(log_w):
+    """1 / sum w^2 of normalised log-weights (N,)."""
+    w = jax.nn.softmax(log_w)
+    return 1.0 / jnp.sum(w**2)
+
+
+def systematic_resample(key, log_w, num: int | None = None):
+    """Systematic resampling: ``num`` (default N) indices into log_w (N,); particle j gets floor or
+    ceil of num * w_j copies, and E[copies] = num * w_j exactly. Weights need not be normalised."""
+    return systematic_indices(jax.random.uniform(key), log_w, num)
+
+
+def systematic_indices(u0, log_w, num: int | None = None):
+    """``systematic_resample`` given its one U(0, 1) offset ``u0`` (scalar)."""
+    n = log_w.shape[0]
+    num = n if num is None else num
+    w = jax.nn.softmax(log_w)
+    cdf = jnp.cumsum(w)
+    cdf = cdf / cdf[-1]
+    pos = (jnp.arange(num, dtype=cdf.dtype) + u0) / num
+    idx = jnp.searchsorted(cdf, pos, side="right", method="compare_all" if n * num <= 128 * 128 else "scan")
+    return jnp.minimum(idx, n - 1)

@@ -1,0 +1,443 @@
+"""Belief (RBPF with Conditional Reset): Kalman parity with NumPy, resampling, weights, reset,
+detection lock-on, underflow, vmap, and the paper's figure 4a on scripted approaches through the world."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from aifdrive.agents import belief as bl
+from aifdrive.world import scenario
+from aifdrive.world.params import MODES, make_params
+
+ENV = make_params("none")
+BP = bl.BeliefParams()  # the defaults, N = 100
+BP_OFF = BP.replace(use_conditional_reset=False)
+N_SEEDS = 8
+T_STEPS = 70
+
+
+# ----------------------------------------------------------------------------------------------------
+# Compiled once per session. Episodes step a jitted, vmapped (over N_SEEDS episodes) world step and
+# filter step from Python: a lax.scan of the same steps compiles 2-3x slower on this 2-core machine,
+# and the test time is mostly compile time. EnvParams and BeliefParams are traced arguments, so a new
+# mode or a new b0 reuses the compiled code; only static fields (N, the reset switch) recompile.
+
+
+def _filter_step(key, belief, obs, env, bp):
+    belief, diag = bl.update_with_info(key, belief, obs, env, bp)
+    summary = {
+        "B": bl.presence_probability(belief),
+        "est": bl.pedestrian_estimate(belief),
+        "lse": jax.nn.logsumexp(belief.log_w),
+        "min_eig": jnp.linalg.eigvalsh(belief.cov).min(),
+        "asym": jnp.abs(belief.cov - jnp.swapaxes(belief.cov, -1, -2)).max(),
+        "finite": jnp.all(jnp.isfinite(belief.log_w)) & jnp.all(jnp.isfinite(belief.mean)),
+        **diag,
+    }
+    return belief, summary
+
+
+def _world_step(key, state, action, env):
+    obs, state, *_ = scenario.step(key, state, action, env)
+    return obs, state
+
+
+JIT = {
+    "update": jax.jit(bl.update),
+    "correct": jax.jit(bl.correct),
+    "anchors": jax.jit(bl.sample_anchors, static_argnums=1),
+    "kalman_condition": jax.jit(bl.kalman_condition),
+    "v_kalman_condition": jax.jit(jax.vmap(bl.kalman_condition, in_axes=(0, 0, None, None, None))),
+    "condition_2d": jax.jit(bl._condition_2d),
+    "mean_dynamics": jax.jit(bl.mean_dynamics),
+    "sample_behaviour": jax.jit(bl.sample_behaviour),
+    "v_indices": jax.jit(jax.vmap(bl.systematic_indices, in_axes=(0, None))),
+    "v_init": jax.jit(jax.vmap(bl.init, in_axes=(0, None, None))),  # init ignores the reset switch: pass BP
+    "v_filter_step": jax.jit(jax.vmap(_filter_step, in_axes=(0, 0, 0, None, None))),
+    "v_reset": jax.jit(jax.vmap(scenario.reset, in_axes=(0, None))),
+    "v_world_step": jax.jit(jax.vmap(_world_step, in_axes=(0, 0, None, None))),
+}
+
+
+def _keys(seed, *shape):
+    """PRNG keys as a NumPy array: iterating over a JAX array would compile an unstack per shape."""
+    return np.asarray(jax.random.split(jax.random.PRNGKey(seed), int(np.prod(shape)))).reshape(*shape, 2)
+
+
+def _init(seed, bp=BP):
+    """One initial belief (through the batched init: one compile for all)."""
+    return jax.tree.map(lambda a: a[0], JIT["v_init"](_keys(seed, N_SEEDS), ENV, bp))
+
+
+@pytest.fixture(scope="session")
+def run_episodes():
+    """(seed, env, bparams, actions (T, 2)) -> dict of (N_SEEDS, T, ...) arrays, "obs" included: the
+    world driven by scripted actions, the filter fed its real observations."""
+
+    def run(seed, env, bp, actions):
+        keys = _keys(seed, actions.shape[0] + 1, 2, N_SEEDS)
+        _, state = JIT["v_reset"](keys[0, 0], env)
+        belief = JIT["v_init"](keys[0, 1], env, bp.replace(use_conditional_reset=True))
+        rows = []
+        for t in range(actions.shape[0]):
+            obs, state = JIT["v_world_step"](keys[t + 1, 0], state, actions[t], env)
+            belief, summary = JIT["v_filter_step"](keys[t + 1, 1], belief, obs, env, bp)
+            rows.append({**summary, "obs": obs})
+        rows = jax.device_get(rows)
+        return {k: np.stack([r[k] for r in rows], axis=1) for k in rows[0]}
+
+    return run
+
+
+def _slowing(v_end_mps=3.0, decel_mps2=-2.0):
+    """Brake from 10 m/s to v_end, then hold it (a cautious approach that keeps the truck's shadow long)."""
+    a = np.zeros((T_STEPS, 2), np.float32)
+    a[: int(round((10.0 - v_end_mps) / -decel_mps2 / ENV.dt_s)), 0] = decel_mps2
+    return jnp.asarray(a)
+
+
+CONSTANT = jnp.zeros((T_STEPS, 2), jnp.float32)  # 10 m/s throughout
+
+
+def _exact_presence(ego_xy_m, bp, n_samples=20_000):
+    """The exact posterior B_t for an empty road under the agent's prior with a static hidden pedestrian:
+    b0 h / (b0 h + 1 - b0), h = share of prior hiding places not yet seen from any ego position so far."""
+    start = jnp.array([ENV.ego_x0_m, ENV.ego_y0_m])
+    places = JIT["anchors"](jax.random.PRNGKey(123), n_samples, start, ENV, bp)
+    hidden = ~scenario.visible(jnp.asarray(ego_xy_m)[:, None, :], places[None], ENV)
+    h = np.cumprod(np.asarray(hidden), axis=0).mean(axis=1)
+    return bp.b0 * h / (bp.b0 * h + 1.0 - bp.b0), h
+
+
+@pytest.fixture(scope="session")
+def slowing_empty(run_episodes):
+    acts = _slowing()
+    return run_episodes(0, ENV, BP, acts), run_episodes(0, ENV, BP_OFF, acts)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Kalman primitives against a plain NumPy reference
+
+
+def _np_predict(m, P, F, u, Q):
+    return F @ m + u, F @ P @ F.T + Q
+
+
+def _np_condition(m, P, y, H, R):
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    r = y - H @ m
+    ll = -0.5 * (r @ np.linalg.solve(S, r) + np.log(np.linalg.det(S)) + len(y) * np.log(2 * np.pi))
+    return m + K @ r, (np.eye(len(m)) - K @ H) @ P, ll
+
+
+def _random_spd(rng, d):
+    A = rng.normal(size=(d, d))
+    return A @ A.T + 0.5 * np.eye(d)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_kalman_predict_matches_numpy(seed):
+    rng = np.random.default_rng(seed)
+    m, P, F, u, Q = rng.normal(size=4), _random_spd(rng, 4), rng.normal(size=(4, 4)), rng.normal(size=4), _random_spd(rng, 4)
+    got = bl.kalman_predict(*(jnp.asarray(a, jnp.float32) for a in (m, P, F, u, Q)))
+    for g, w in zip(got, _np_predict(m, P, F, u, Q)):
+        np.testing.assert_allclose(np.asarray(g), w, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("seed,m_obs", [(0, 1), (1, 2), (2, 2), (3, 3)])
+def test_kalman_condition_matches_numpy(seed, m_obs):
+    rng = np.random.default_rng(seed)
+    m, P, H = rng.normal(size=4), _random_spd(rng, 4), rng.normal(size=(m_obs, 4))
+    y, R = rng.normal(size=m_obs), _random_spd(rng, m_obs)
+    got = JIT["kalman_condition"](*(jnp.asarray(a, jnp.float32) for a in (m, P, y, H, R)))
+    for g, w in zip(got, _np_condition(m, P, y, H, R)):
+        np.testing.assert_allclose(np.asarray(g), w, rtol=2e-3, atol=2e-3)
+
+
+def test_batched_position_update_equals_the_generic_one():
+    rng = np.random.default_rng(7)
+    means = jnp.asarray(rng.normal(size=(5, 4)), jnp.float32)
+    covs = jnp.asarray(np.stack([_random_spd(rng, 4) for _ in range(5)]), jnp.float32)
+    y = jnp.array([0.3, -1.2], jnp.float32)
+    H, R = bl.observation_matrices(BP)
+    ref = JIT["v_kalman_condition"](means, covs, y, H, R)
+    got = JIT["condition_2d"](means, covs, y, R)
+    for g, w in zip(got, ref):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-4, atol=2e-5)
+
+
+# ----------------------------------------------------------------------------------------------------
+# transition model
+
+
+def test_transition_model_is_the_mean_dynamics_and_relaxes_to_the_target():
+    F, B, Q = bl.transition_matrices(BP, ENV)
+    np.testing.assert_allclose(np.asarray(Q), np.asarray(Q.T))
+    assert float(jnp.linalg.eigvalsh(Q).min()) >= -1e-9
+    m = jnp.array([[12.0, -4.0, 0.0, 0.0], [12.0, -3.0, 0.0, 2.0]])
+    crossing, speed = jnp.array([True, False]), jnp.array([5.0, 5.0])
+    np.testing.assert_allclose(np.asarray(JIT["mean_dynamics"](m, crossing, speed, BP, ENV)),
+                               np.asarray(m @ F.T + jnp.where(crossing, speed, 0.0)[:, None] * B), rtol=1e-6)  # fmt: skip
+    for _ in range(60):  # 6 s = 12 time constants
+        m = JIT["mean_dynamics"](m, crossing, speed, BP, ENV)
+    np.testing.assert_allclose(np.asarray(m[:, 3]), [5.0, 0.0], atol=1e-3)
+    np.testing.assert_allclose(np.asarray(m[:, 0]), [12.0, 12.0])  # pedestrians walk across the road only
+    # broadcasts over planner batches (M, N, 4)
+    assert bl.mean_dynamics(jnp.zeros((3, 2, 4)), jnp.ones((3, 2), bool), jnp.ones((3, 2)), BP, ENV).shape == (3, 2, 4)
+
+
+def test_behaviour_transitions_follow_their_hazards():
+    n = 20_000
+    p = lambda rate: 1 - np.exp(-rate * ENV.dt_s)
+    within = lambda share, q: abs(share - q) < 5 * np.sqrt(q * (1 - q) / n) + 1e-6  # 5 sigma
+    crossing, speed = JIT["sample_behaviour"](jax.random.PRNGKey(0), jnp.zeros(n, bool), jnp.full(n, 3.0), BP, ENV)
+    c, s = np.asarray(crossing), np.asarray(speed)
+    assert within(c.mean(), p(BP.hazard_per_s))
+    assert s[c].min() >= BP.cross_speed_lo_mps and s[c].max() <= BP.cross_speed_hi_mps  # drawn at the onset
+    assert np.all(s[~c] == 3.0)
+    crossing, speed = JIT["sample_behaviour"](jax.random.PRNGKey(1), jnp.ones(n, bool), jnp.full(n, 3.0), BP, ENV)
+    c, s = np.asarray(crossing), np.asarray(speed)
+    assert within(1 - c.mean(), p(BP.stop_hazard_per_s))
+    assert within((s < 0).mean(), p(BP.turn_hazard_per_s) * (1 - p(BP.stop_hazard_per_s)))
+    assert np.all(s[~c] == 3.0) and np.all(np.abs(s) == 3.0)  # a turn flips the speed; standing keeps |v|
+
+
+def test_a_pedestrian_turning_back_stops_at_its_refuge():
+    b = _two_particle_belief([[12.0, -3.0], [12.0, -3.0]], [[12.0, -3.1], [12.0, 0.0]], [1.0, 1.0], (True, True))
+    b = b._replace(cross_speed_mps=jnp.array([-2.0, -2.0]))
+    out = bl.predict(jax.random.PRNGKey(0), b, ENV, BP.replace(stop_hazard_per_s=0.0, turn_hazard_per_s=0.0))
+    np.testing.assert_array_equal(np.asarray(out.crossing), [False, True])
+    np.testing.assert_array_equal(np.asarray(out.cross_speed_mps), [2.0, -2.0])
+
+
+# ----------------------------------------------------------------------------------------------------
+# resampling and initial belief
+
+
+def test_systematic_resampling_is_unbiased_with_floor_or_ceil_copies():
+    n, trials = 10, 4000
+    log_w = jnp.asarray(np.log(np.random.default_rng(0).dirichlet(np.ones(n))), jnp.float32)
+    w = np.asarray(jax.nn.softmax(log_w), np.float64)
+    offsets = jnp.asarray(np.random.default_rng(1).uniform(size=trials), jnp.float32)  # the one draw per call
+    idx = JIT["v_indices"](offsets, log_w)
+    counts = np.stack([np.bincount(np.asarray(i), minlength=n) for i in idx])
+    # each count is floor or ceil of N w_j, so its variance is at most 1/4: the mean of `trials` draws
+    # lies within 5 sigma = 5 * 0.5 / sqrt(trials) of N w_j
+    np.testing.assert_array_less(np.abs(counts.mean(0) - n * w), 5 * 0.5 / np.sqrt(trials))
+    assert np.all(counts >= np.floor(n * w - 1e-4)) and np.all(counts <= np.ceil(n * w + 1e-4))
+    assert np.all(counts.sum(1) == n)
+    # a different number of draws than particles
+    idx7 = bl.systematic_resample(jax.random.PRNGKey(2), log_w, 7)
+    assert idx7.shape == (7,) and int(idx7.max()) < n
+
+
+def test_init_matches_the_prior():
+    b = _init(0)
+    n = BP.n_particles
+    assert abs(float(bl.presence_probability(b)) - BP.b0) <= 1.0 / n
+    assert abs(float(jax.nn.logsumexp(b.log_w))) < 1e-5 and np.ptp(np.asarray(b.log_w)) == 0
+    lo, hi = bl.hiding_region(ENV, BP)
+    xy = np.asarray(b.anchor[:, :2])
+    assert np.all(xy >= np.asarray(lo)) and np.all(xy <= np.asarray(hi))
+    start = jnp.array([ENV.ego_x0_m, ENV.ego_y0_m])
+    assert not bool(jnp.any(scenario.visible(start, b.anchor[:, :2], ENV)))
+    np.testing.assert_array_equal(np.asarray(b.mean), np.asarray(b.anchor))
+    assert np.all(np.asarray(b.anchor[:, 2:]) == 0) and not bool(b.crossing.any())
+    assert float(jnp.linalg.eigvalsh(b.cov).min()) > 0
+    # the prior spreads over the hiding region (not a few points)
+    assert np.ptp(xy[:, 0]) > 0.8 * BP.hide_depth_m and np.ptp(xy[:, 1]) > 0.8 * ENV.occ_width_m
+
+
+def test_prior_falls_back_to_a_hidden_point_when_nothing_is_hidden():
+    past_the_truck = jnp.array([30.0, 0.0])  # everything behind the truck is in view from here
+    xy = JIT["anchors"](jax.random.PRNGKey(0), 20_000, past_the_truck, ENV, BP)
+    np.testing.assert_allclose(np.asarray(xy), np.broadcast_to(np.asarray(bl.fallback_hiding_place(ENV)), xy.shape))
+    start = jnp.array([ENV.ego_x0_m, ENV.ego_y0_m])
+    assert not bool(scenario.visible(start, bl.fallback_hiding_place(ENV), ENV))
+
+
+@pytest.mark.parametrize("changes,field", [
+    (dict(b0=1.5), "b0"), (dict(p_detect=1.0), "p_detect"), (dict(n_particles=0), "n_particles"),
+    (dict(cross_speed_lo_mps=9.0), "cross_speed_lo_mps"), (dict(meas_std_m=0.0), "meas_std_m"),
+    (dict(p_false_alarm=0.995), "p_false_alarm"), (dict(use_conditional_reset="yes"), "use_conditional_reset"),
+    (dict(n_particles=1), "birth_fraction"), (dict(hazard_per_s=-1.0), "hazard_per_s"),
+])  # fmt: skip
+def test_bad_belief_parameters_are_refused_by_name(changes, field):
+    with pytest.raises(ValueError, match=field):
+        bl.BeliefParams(**changes)
+
+
+# ----------------------------------------------------------------------------------------------------
+# the correction step, case by case
+
+
+def _two_particle_belief(anchor_xy, mean_xy, z, crossing=(False, False)):
+    anchor = jnp.concatenate([jnp.asarray(anchor_xy, jnp.float32), jnp.zeros((2, 2))], axis=1)
+    mean = jnp.concatenate([jnp.asarray(mean_xy, jnp.float32), jnp.array([[0.0, 3.0], [0.0, 3.0]])], axis=1)
+    return bl.Belief(
+        log_w=jnp.log(jnp.array([0.5, 0.5])), z=jnp.asarray(z, jnp.float32), mean=mean,
+        cov=jnp.broadcast_to(bl.anchor_cov(BP) * 2.0, (2, 4, 4)), anchor=anchor,
+        crossing=jnp.asarray(crossing), cross_speed_mps=jnp.array([3.0, 3.0]),
+    )  # fmt: skip
+
+
+def _obs(ego_xy, seen=False, ped_xy=(0.0, 0.0), collided=False):
+    return jnp.array([*ego_xy, 10.0, 0, 0, 0, float(seen), *(ped_xy if seen else (0.0, 0.0)), float(collided)], jnp.float32)
+
+
+BP2 = BP.replace(n_particles=2, birth_fraction=0.0, resample_ess_frac=0.0)  # no resampling: inspect weights
+BP2_OFF = BP2.replace(use_conditional_reset=False)  # only used eagerly (no compile)
+EGO_FAR = (-20.0, 0.0)  # the whole hiding region is in the truck's shadow from here
+
+
+def test_conditional_reset_returns_unresolved_particles_to_their_anchor():
+    # particle 0 wandered but is still hidden (anchor hidden: o_r = 0); particle 1 wandered into view (o_r = 1)
+    b = _two_particle_belief([[12.0, -5.0], [12.0, -5.0]], [[12.0, -4.0], [12.0, 0.5]], [1.0, 1.0], (True, True))
+    o_p, o_r = bl.predicted_observation(b, jnp.array(EGO_FAR), ENV)
+    np.testing.assert_array_equal(np.asarray(o_r), [False, True])
+    np.testing.assert_array_equal(np.asarray(o_p), [False, True])
+    out = JIT["correct"](jax.random.PRNGKey(0), b, _obs(EGO_FAR), ENV, BP2)
+    np.testing.assert_array_equal(np.asarray(out.mean[0]), np.asarray(b.anchor[0]))
+    np.testing.assert_array_equal(np.asarray(out.cov[0]), np.asarray(bl.anchor_cov(BP2)))
+    np.testing.assert_array_equal(np.asarray(out.crossing), [False, True])
+    np.testing.assert_array_equal(np.asarray(out.mean[1]), np.asarray(b.mean[1]))
+    # the resolved particle was predicted visible and not seen: it loses (1 - p_detect) / (1 - p_false_alarm)
+    ratio = float(jnp.exp(out.log_w[1] - out.log_w[0]))
+    np.testing.assert_allclose(ratio, (1 - BP.p_detect) / (1 - BP.p_false_alarm), rtol=1e-4)
+    # switched off, nothing is reset
+    off, u = bl.conditional_reset(b, jnp.array(False), o_r, BP2_OFF)
+    assert not bool(u.any())
+    np.testing.assert_array_equal(np.asarray(off.mean), np.asarray(b.mean))
+    np.testing.assert_array_equal(np.asarray(off.crossing), [True, True])
+    # and a detection never resets
+    _, u = bl.conditional_reset(b, jnp.array(True), o_r, BP2)
+    assert not bool(u.any())
+
+
+def test_p_exist_table():
+    z = jnp.array([1.0, 1.0, 0.0, 0.0])
+    vis = jnp.array([True, False, True, False])
+    np.testing.assert_allclose(np.asarray(bl.p_exist_detect(z, vis, BP)),
+                               [BP.p_detect, BP.p_false_alarm, BP.p_false_alarm, BP.p_false_alarm], rtol=1e-6)  # fmt: skip
+
+
+def test_hidden_and_absent_are_equally_likely_when_nothing_is_seen():
+    # z=1 hidden at an unresolved anchor vs z=0: no detection is no evidence (this is what keeps B_t at B0)
+    b = _two_particle_belief([[12.0, -5.0], [12.0, -5.0]], [[12.0, -5.0], [12.0, -5.0]], [1.0, 0.0])
+    out = JIT["correct"](jax.random.PRNGKey(0), b, _obs(EGO_FAR), ENV, BP2)
+    np.testing.assert_allclose(np.asarray(jnp.exp(out.log_w)), [0.5, 0.5], rtol=1e-5)
+
+
+def test_anchor_in_view_but_pedestrian_hidden_is_not_penalised():
+    # o_r = 1 through the anchor while the current position is hidden: no reset, and since the
+    # particle's pedestrian is predicted hidden, not seeing it is no evidence against it
+    ego = jnp.array([8.0, 0.0])
+    anchor, hidden_now = [12.0, -2.5], [10.2, -5.5]
+    assert bool(scenario.visible(ego, jnp.array(anchor), ENV)) and not bool(scenario.visible(ego, jnp.array(hidden_now), ENV))
+    b = _two_particle_belief([anchor, anchor], [hidden_now, hidden_now], [1.0, 0.0])
+    out = JIT["correct"](jax.random.PRNGKey(0), b, _obs(tuple(ego.tolist())), ENV, BP2)
+    np.testing.assert_allclose(np.asarray(jnp.exp(out.log_w)), [0.5, 0.5], rtol=1e-5)
+    np.testing.assert_array_equal(np.asarray(out.mean), np.asarray(b.mean))
+
+
+# ----------------------------------------------------------------------------------------------------
+# the paper's figure 4a on scripted approaches through the world
+
+
+def test_reset_keeps_presence_at_the_exact_posterior_and_without_it_belief_decays(slowing_empty):
+    on, off = slowing_empty
+    exact, hidden = _exact_presence(on["obs"][0, :, :2], BP)
+    unresolved = hidden >= 0.9  # at least 90% of the prior's hiding places not yet seen
+    assert unresolved.sum() >= 45  # 4.5 s of unresolved approach
+    B_on, B_off = on["B"][:, unresolved], off["B"][:, unresolved]
+    # with reset: stays near B0, at the exact posterior of an agent that knows hidden pedestrians stay hidden
+    assert B_on.min() >= 0.75
+    np.testing.assert_allclose(B_on.mean(0), exact[unresolved], atol=0.015)
+    # without: not seeing the crossing hypotheses emerge drains the belief towards 0 while nothing has
+    # been resolved: by the end of the unresolved approach its odds of presence are < 1/5 of the reset's
+    last = np.flatnonzero(unresolved)[-1]
+    assert np.all(np.diff(B_off.mean(0)) <= 1e-3)  # decays (on average) throughout
+    assert B_off[:, -1].mean() < 0.25 and B_off[:, -1].max() < 0.35
+    odds = lambda p: p / (1.0 - p)
+    assert np.all(odds(off["B"][:, last]) < 0.2 * odds(on["B"][:, last]))
+    assert off["B"][:, -1].mean() < 0.1  # and on towards 0 as the hiding place comes into view
+
+
+def test_presence_falls_when_the_hiding_place_is_seen_empty(run_episodes):
+    out = run_episodes(1, ENV, BP, CONSTANT)
+    ego_x = out["obs"][0, :, 0]
+    exact, hidden = _exact_presence(out["obs"][0, :, :2], BP)
+    resolving = (hidden < 0.9) & (hidden > 0.0)
+    assert resolving.sum() >= 5
+    np.testing.assert_allclose(out["B"].mean(0)[resolving], exact[resolving], atol=0.06)
+    assert np.all(out["B"][:, ego_x >= 10.5] < 0.02)  # everything behind the truck has been seen empty
+
+
+@pytest.mark.parametrize("reset", [True, False])
+@pytest.mark.parametrize("approach", ["constant", "slowing"])
+def test_a_seen_pedestrian_is_believed_within_3_steps_and_tracked(run_episodes, reset, approach):
+    bp = BP if reset else BP_OFF
+    acts = CONSTANT if approach == "constant" else _slowing()
+    for i, mode in enumerate(MODES):
+        out = run_episodes(10 + i, make_params(mode), bp, acts)
+        seen = out["obs"][..., 6] > 0.5
+        assert seen.any(axis=1).all(), mode
+        for s in range(N_SEEDS):
+            idx = np.flatnonzero(seen[s])
+            t0 = idx[0]
+            assert out["B"][s, t0 + 2] > 0.95, (mode, s, out["B"][s, t0 - 1: t0 + 3])
+            later = idx[idx >= t0 + 2]  # the filtered position (z=1 weighted mean) tracks the measurement
+            err = np.linalg.norm(out["est"][s, later, :2] - out["obs"][s, later, 7:9], axis=-1)
+            # within the agent's own measurement noise: on average 1 sigma, at worst 3 sigma
+            assert err.mean() < bp.meas_std_m and err.max() < 3 * bp.meas_std_m, (mode, s, err.mean(), err.max())
+
+
+def test_weights_stay_normalised_finite_and_covariances_spd(run_episodes, slowing_empty):
+    outs = [*slowing_empty, run_episodes(20, make_params("random"), BP, CONSTANT)]
+    for out in outs:
+        assert np.all(out["finite"])
+        assert np.abs(out["lse"]).max() < 1e-4
+        assert out["min_eig"].min() > 0 and out["asym"].max() < 1e-5
+
+
+# ----------------------------------------------------------------------------------------------------
+# underflow, birth, vmap
+
+
+def test_a_detection_far_from_every_particle_locks_on_without_nan():
+    for ped in ((30.0, 4.0), (1e4, -1e4)):  # beyond the prior; absurdly far
+        b = _init(0)
+        Bs = []
+        for t, k in enumerate(_keys(1, 4)):
+            meas = (ped[0], ped[1] + 0.3 * t)
+            b = JIT["update"](k, b, _obs((0.0, 0.0), True, meas), ENV, BP)
+            assert bool(jnp.all(jnp.isfinite(b.log_w))) and bool(jnp.all(jnp.isfinite(b.mean)))
+            assert abs(float(jax.nn.logsumexp(b.log_w))) < 1e-4
+            Bs.append(float(bl.presence_probability(b)))
+        assert Bs[2] > 0.95 and Bs[3] > 0.95, Bs
+        err_m = np.linalg.norm(np.asarray(bl.pedestrian_estimate(b)[:2]) - np.array(meas))
+        assert err_m < 3 * BP.meas_std_m, err_m
+
+
+def test_b0_zero_without_births_never_believes():
+    bp = BP.replace(b0=0.0, birth_prob=0.0)  # traced fields: no recompile
+    b = _init(0, bp)
+    for t, k in enumerate(_keys(1, 3)):
+        b = JIT["update"](k, b, _obs((5.0, 0.0), True, (12.0, -1.0 + 0.3 * t)), ENV, bp)
+    assert float(bl.presence_probability(b)) == 0.0 and bool(jnp.all(jnp.isfinite(b.log_w)))
+
+
+def test_update_vmaps_over_a_batch_of_beliefs():
+    keys = _keys(0, N_SEEDS)
+    beliefs = JIT["v_init"](keys, ENV, BP)
+    obs = jnp.stack([_obs((float(i), 0.0), i % 2 == 1, (12.0, -1.5 + 0.1 * i)) for i in range(N_SEEDS)])
+    batched, _ = JIT["v_filter_step"](keys, beliefs, obs, ENV, BP)
+    assert batched.mean.shape == (N_SEEDS, BP.n_particles, 4)
+    for i in range(N_SEEDS):
+        single = JIT["update"](keys[i], jax.tree.map(lambda a: a[i], beliefs), obs[i], ENV, BP)
+        for got, want in zip(jax.tree.leaves(jax.tree.map(lambda a: a[i], batched)), jax.tree.leaves(single)):
+            np.testing.assert_allclose(np.asarray(got, np.float32), np.asarray(want, np.float32), rtol=1e-5, atol=1e-5)
