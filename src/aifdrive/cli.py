@@ -133,5 +133,108 @@ def bench(
     typer.echo(json.dumps(rows, indent=1) if json_out else b.format_table(rows))
 
 
+
+# ---- evaluation: evaluate, ablate, reproduce (aifdrive.evaluation.experiments) -------------------
+
+_SET_HELP = "agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"
+_WORKERS_HELP = "worker processes (default: one per core; 0 = run in this process)"
+
+
+def _executor_options(backend: str, address: Optional[str]) -> None:
+    from aifdrive.evaluation import executor
+
+    if backend not in executor.BACKENDS:
+        raise ValueError(f"--backend must be one of {', '.join(executor.BACKENDS)}; got {backend!r}")
+    if address and backend != "ray":
+        raise ValueError("--address needs --backend ray")
+
+
+@app.command()
+def evaluate(
+    agent: str = typer.Option("active_inference", help="agent name (aifdrive.agents.registry)"),
+    episodes_per_mode: int = typer.Option(120, min=1, help="episodes of each mode (the paper: 120)"),
+    modes: str = typer.Option("all", help="all (the 5 behaviour modes) or a comma-separated list, e.g. hesitant,none"),
+    seed: int = typer.Option(0, min=0, help="run seed; episode i of mode m gets a seed derived from (seed, m, i)"),
+    out: Path = typer.Option(Path("runs/evaluate"), help="output folder (rerun the same command to resume)"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", help=_SET_HELP),
+    workers: Optional[int] = typer.Option(None, min=0, help=_WORKERS_HELP),
+    batch_size: int = typer.Option(8, min=1, help="episodes per vmapped batch"),
+    backend: str = typer.Option("local", help="local (process pool) or ray"),
+    address: Optional[str] = typer.Option(None, help="Ray cluster address (with --backend ray), e.g. auto"),
+    progress: bool = typer.Option(True, help="show a progress bar"),
+) -> None:
+    """Run N episodes of each mode; write episodes.csv, summary.json, manifest.json, table.md, table.tex."""
+    from aifdrive.evaluation import experiments as ex
+
+    try:
+        _executor_options(backend, address)
+        cfg = ex.EvalConfig(ex.AgentSpec.of(agent, ex.parse_set(set_)), ex.parse_modes(modes), episodes_per_mode, seed)
+        res = ex.evaluate(cfg, out, batch_size=batch_size, workers=workers, backend=backend, address=address,
+                          progress=progress)  # fmt: skip
+    except (ValueError, ImportError) as err:
+        raise _bad_input(err) from None
+    typer.echo((out / "table.md").read_text())
+    typer.echo(f"{'complete' if res.complete else 'partial'}: {len(res.rows)} episodes ({res.episodes_run} run now, "
+               f"{res.wall_s:.0f} s) -> {out}")  # fmt: skip
+
+
+@app.command()
+def ablate(
+    out: Path = typer.Option(Path("runs/ablate"), help="output folder (a subfolder per configuration)"),
+    episodes_per_mode: int = typer.Option(120, min=1, help="episodes of each mode per configuration"),
+    seed: int = typer.Option(0, min=0, help="run seed (the same episodes for every configuration)"),
+    modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override for every configuration"),
+    workers: Optional[int] = typer.Option(None, min=0, help=_WORKERS_HELP),
+    batch_size: int = typer.Option(8, min=1, help="episodes per vmapped batch"),
+    backend: str = typer.Option("local", help="local (process pool) or ray"),
+    address: Optional[str] = typer.Option(None, help="Ray cluster address (with --backend ray)"),
+    progress: bool = typer.Option(True, help="show progress bars"),
+) -> None:
+    """The paper's ablation: rho_H in {0, 0.1, 0.3, 0.8} at B0 = 0.8, B0 in {0, 0.2, 0.4, 0.8} at rho_H = 0.3,
+    and Conditional Reset off; tables beside the paper's in OUT/ablation.md and OUT/ablation.tex."""
+    from aifdrive.evaluation import experiments as ex
+
+    try:
+        _executor_options(backend, address)
+        res = ex.ablate(out, episodes_per_mode=episodes_per_mode, seed=seed, modes=ex.parse_modes(modes),
+                        extra=ex.parse_set(set_), batch_size=batch_size, workers=workers, backend=backend,
+                        address=address, progress=progress)  # fmt: skip
+    except (ValueError, ImportError) as err:
+        raise _bad_input(err) from None
+    typer.echo((out / "ablation.md").read_text().split("\n### ")[0])
+    typer.echo(f"{len(res.runs)} configurations, {res.wall_s:.0f} s -> {out}")
+
+
+@app.command()
+def reproduce(
+    out: Path = typer.Option(Path("runs/reproduce"), help="output folder; ends in OUT/REPRODUCTION.md"),
+    episodes_per_mode: int = typer.Option(120, min=1, help="episodes of each mode per row (the paper: 120)"),
+    seed: int = typer.Option(0, min=0, help="run seed"),
+    agents: str = typer.Option(",".join(("reactive", "rule_based", "ppo_lstm", "active_inference")),
+                               help="baseline-table agents, comma-separated"),  # fmt: skip
+    set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override (every ablation row and ours)"),
+    workers: Optional[int] = typer.Option(None, min=0, help=_WORKERS_HELP),
+    batch_size: int = typer.Option(8, min=1, help="episodes per vmapped batch"),
+    backend: str = typer.Option("local", help="local (process pool) or ray"),
+    address: Optional[str] = typer.Option(None, help="Ray cluster address (with --backend ray)"),
+    progress: bool = typer.Option(True, help="show progress bars"),
+) -> None:
+    """The baseline table, the ablation tables and the per-mode tables, beside the paper, in one resumable
+    command; writes OUT/REPRODUCTION.md."""
+    from aifdrive.evaluation import experiments as ex
+
+    try:
+        _executor_options(backend, address)
+        names = tuple(a.strip() for a in agents.split(",") if a.strip())
+        path = ex.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names, extra=ex.parse_set(set_),
+                            batch_size=batch_size, workers=workers, backend=backend, address=address,
+                            progress=progress)  # fmt: skip
+    except (ValueError, ImportError) as err:
+        raise _bad_input(err) from None
+    typer.echo(path.read_text().split("\n## Comparison")[0])
+    typer.echo(f"-> {path}")
+
+
 if __name__ == "__main__":
     app()

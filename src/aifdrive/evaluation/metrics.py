@@ -1,0 +1,73 @@
+"""The paper's table metrics (section 4.1.2) from per-episode outcomes: mean and standard error.
+
+Populations (the paper says "successful runs" for PT, MD and TTC; PR = "avoids a collision"):
+
+- CR: every run; share with a collision.        PR = 1 - CR (a timed-out run counts as a pass).
+- PT: runs that reached the goal (a timed-out run has no pass time).
+- MD, TTC: successful runs = runs without a collision (PR's population, timed-out runs included).
+  MD ignores runs without a pedestrian (distance inf, mode ``none``); TTC is capped at 10 s (a run with
+  no pedestrian, or one never on a collision course, has TTC = cap), as the paper's saturated values show.
+
+Standard error = sample standard deviation (ddof = 1) / sqrt(n); for a rate p that is sqrt(p(1-p)/(n-1)).
+A metric with no run in its population is ``None`` (the paper's table prints it as "-"); one run gives
+a mean and se ``None``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+# keys as in data/paper_results.json, in the paper's column order
+METRICS = ("pass_rate", "collision_rate", "pass_time_s", "min_distance_m", "min_ttc_s")
+SHORT = {"pass_rate": "PR", "collision_rate": "CR", "pass_time_s": "PT", "min_distance_m": "MD", "min_ttc_s": "TTC"}
+TTC_CAP_S = 10.0
+POOLED = "all"  # the paper's "averaged across 5 scenarios": all runs of the behaviour modes together
+
+
+def mean_se(values: Iterable[float]) -> dict | None:
+    """{"mean", "se", "n"} of the values (se None for one value); None when there are none."""
+    x = np.asarray(list(values), dtype=np.float64)
+    if x.size == 0:
+        return None
+    se = float(np.std(x, ddof=1) / math.sqrt(x.size)) if x.size > 1 else None
+    return {"mean": float(np.mean(x)), "se": se, "n": int(x.size)}
+
+
+def _col(rows: Sequence[Mapping], key: str) -> np.ndarray:
+    return np.asarray([float(r[key]) for r in rows], dtype=np.float64)
+
+
+def summarize(rows: Sequence[Mapping], ttc_cap_s: float = TTC_CAP_S) -> dict:
+    """Counts and the five metrics of a set of episodes (dicts with collided, passed, pass_time_s,
+    min_distance_m, min_ttc_s)."""
+    collided = _col(rows, "collided").astype(bool)
+    ok = ~collided
+    reached = _col(rows, "passed").astype(bool) & ok  # a collision on the goal line is a collision
+    dist = _col(rows, "min_distance_m")
+    ttc = np.minimum(_col(rows, "min_ttc_s"), ttc_cap_s)
+    return {
+        "n_episodes": len(rows),
+        "n_collided": int(collided.sum()),
+        "n_reached_goal": int(reached.sum()),
+        "n_timed_out": int((ok & ~reached).sum()),
+        "pass_rate": mean_se(ok.astype(float)),
+        "collision_rate": mean_se(collided.astype(float)),
+        "pass_time_s": mean_se(_col(rows, "pass_time_s")[reached]),
+        "min_distance_m": mean_se(dist[ok & np.isfinite(dist)]),
+        "min_ttc_s": mean_se(ttc[ok]),
+    }
+
+
+def summarize_by_mode(rows: Sequence[Mapping], modes: Sequence[str], pooled_modes: Sequence[str]) -> dict:
+    """{mode: summarize(...)} for each mode with episodes, plus ``"all"``: the episodes of
+    ``pooled_modes`` (the behaviour modes) pooled, None when the run has none of them."""
+    out = {}
+    for m in modes:
+        sub = [r for r in rows if r["mode"] == m]
+        out[m] = summarize(sub) if sub else None
+    pool = [r for r in rows if r["mode"] in set(pooled_modes)]
+    out[POOLED] = summarize(pool) if pool else None
+    return out

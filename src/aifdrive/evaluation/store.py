@@ -1,0 +1,209 @@
+"""The on-disk record of an evaluation run, built so that nothing is lost and nothing is mixed up.
+
+    DIR/manifest.json      the run's identity (``config``) and how it ran; written before any episode
+    DIR/batches/*.csv      one file per finished batch, written atomically the moment it finishes
+    DIR/episodes.csv       every finished episode, merged from the batch files (rewritten atomically)
+    DIR/.lock              the process that owns the folder (one writer at a time)
+
+A restarted run reads the batch files, skips their episodes and runs the rest. A run whose ``config``
+differs from the one in DIR/manifest.json is refused with the differing keys named.
+
+Values are stored as text and every number the summaries see is read back from that text, so a
+resumed run and an uninterrupted one summarise bit-identical inputs.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import socket
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from aifdrive.evaluation import trace
+
+COLUMNS = (
+    "agent", "mode", "episode", "seed", "collided", "passed", "timed_out", "pass_time_s",
+    "min_distance_m", "min_ttc_s", "n_steps", "ped_mode", "mean_plan_ms", "batch_size",
+)  # fmt: skip
+TEXT_COLUMNS = {"agent", "mode", "ped_mode"}
+INT_COLUMNS = {"episode", "seed", "collided", "passed", "timed_out", "n_steps", "batch_size"}
+TIMING_COLUMNS = ("mean_plan_ms", "batch_size")  # how it ran, not what happened: may differ on a rerun
+
+
+class RunMismatch(ValueError):
+    """DIR holds a run with other arguments."""
+
+
+def format_value(v: Any) -> str:
+    """Shortest text that reads back to the same value (float32 results keep their 7-9 digits)."""
+    if isinstance(v, (bool, np.bool_)):
+        return str(int(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(float(v)) if isinstance(v, (float, np.float64)) else str(v)  # np.float32: shortest repr
+    return str(v)
+
+
+def parse_row(raw: Mapping[str, str]) -> dict:
+    out: dict = {}
+    for k, v in raw.items():
+        out[k] = v if k in TEXT_COLUMNS else (int(v) if k in INT_COLUMNS else float(v))
+    return out
+
+
+def rows_to_csv(rows: Sequence[Mapping]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for r in rows:
+        w.writerow([format_value(r[c]) for c in COLUMNS])
+    return buf.getvalue()
+
+
+def csv_to_rows(text: str) -> list[dict]:
+    return [parse_row(r) for r in csv.DictReader(io.StringIO(text))]
+
+
+def canonical(rows: Sequence[Mapping]) -> list[dict]:
+    """Rows as they will read back from disk (the form every summary is computed from)."""
+    return csv_to_rows(rows_to_csv(rows))
+
+
+# ---- the batch files ---------------------------------------------------------------------------
+
+
+def batch_path(run_dir: Path, mode: str, episodes: Sequence[int]) -> Path:
+    return Path(run_dir) / "batches" / f"{mode}-{min(episodes):05d}-{max(episodes):05d}.csv"
+
+
+def write_batch(run_dir: Path, rows: Sequence[Mapping]) -> Path:
+    """One finished batch (rows of one mode), atomically."""
+    modes = {r["mode"] for r in rows}
+    assert len(modes) == 1, modes
+    return trace.atomic_write_text(batch_path(run_dir, modes.pop(), [r["episode"] for r in rows]), rows_to_csv(rows))
+
+
+def read_batches(run_dir: Path) -> list[dict]:
+    """Every episode of the finished batches (temporary files, named ``.*``, are not batches)."""
+    rows: dict[tuple, dict] = {}
+    for p in sorted((Path(run_dir) / "batches").glob("[!.]*.csv")):
+        for r in csv_to_rows(p.read_text(encoding="utf-8")):
+            rows.setdefault((r["mode"], r["episode"]), r)
+    return list(rows.values())
+
+
+def sort_rows(rows: Iterable[Mapping], modes: Sequence[str]) -> list[dict]:
+    order = {m: i for i, m in enumerate(modes)}
+    return sorted(rows, key=lambda r: (order.get(r["mode"], len(order)), r["mode"], r["episode"]))
+
+
+def write_episodes_csv(run_dir: Path, rows: Sequence[Mapping]) -> Path:
+    return trace.atomic_write_text(Path(run_dir) / "episodes.csv", rows_to_csv(rows))
+
+
+# ---- identity and ownership --------------------------------------------------------------------
+
+
+def jsonable(obj: Any) -> Any:
+    """JSON round trip (tuples become lists, NumPy numbers plain ones): the form configs are compared in."""
+    return json.loads(json.dumps(trace._jsonable(obj)))
+
+
+def _flatten(d: Any, prefix: str = "") -> dict:
+    if isinstance(d, dict):
+        out = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out or {prefix.rstrip("."): {}}
+    return {prefix.rstrip("."): d}
+
+
+def config_differences(stored: Mapping, wanted: Mapping) -> list[str]:
+    """``"key: stored vs wanted"`` for each (flattened) key that differs."""
+    a, b = _flatten(jsonable(stored)), _flatten(jsonable(wanted))
+    return [f"{k}: {a.get(k, '(absent)')!r} there vs {b.get(k, '(absent)')!r} now" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def read_manifest(run_dir: Path) -> dict | None:
+    p = Path(run_dir) / "manifest.json"
+    return json.loads(p.read_text(encoding="utf-8")) if p.exists() else None
+
+
+def check_identity(run_dir: Path, config: Mapping, derived: Sequence[str] = ()) -> dict | None:
+    """The stored manifest when DIR already holds this run (None when DIR is new); raise RunMismatch
+    naming the differences when it holds another, or batches without a manifest. ``derived``: keys that
+    come from the code rather than the arguments (a hint is added when only those differ)."""
+    run_dir = Path(run_dir)
+    stored = read_manifest(run_dir)
+    if stored is None:
+        if any((run_dir / "batches").glob("[!.]*.csv")):
+            raise RunMismatch(f"{run_dir} has batch results but no manifest.json; refusing to mix runs (use another --out)")
+        return None
+    diffs = config_differences(stored.get("config", {}), config)
+    if diffs:
+        code = derived and all(d.split(".", 1)[0].split(":", 1)[0] in derived for d in diffs)
+        hint = ("the code's defaults changed since that run: use another --out, or its revision "
+                "(manifest.json) to resume" if code else "use another --out, or the same arguments to resume")  # fmt: skip
+        raise RunMismatch(f"{run_dir} holds a run with other arguments ({'; '.join(diffs)}); {hint}")
+    return stored
+
+
+def write_manifest(run_dir: Path, manifest: Mapping) -> Path:
+    return trace.write_config_json(Path(run_dir) / "manifest.json", manifest)
+
+
+class FolderLock:
+    """``DIR/.lock`` holding host and pid; a lock whose process is gone (same host) is taken over."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / ".lock"
+        self.owner = f"{socket.gethostname()} {os.getpid()}"
+
+    def __enter__(self):
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                if not self._stale():
+                    raise RunMismatch(f"{self.path.parent} is being written by another run ({self._read()}); "
+                                      f"wait for it, or delete {self.path} if that run is gone") from None  # fmt: skip
+                self.path.unlink(missing_ok=True)
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(self.owner)
+            return self
+        raise RunMismatch(f"could not take {self.path}")
+
+    def __exit__(self, *exc):
+        if self._read() == self.owner:
+            self.path.unlink(missing_ok=True)
+
+    def _read(self) -> str:
+        try:
+            return self.path.read_text().strip()
+        except OSError:
+            return ""
+
+    def _stale(self) -> bool:
+        host, _, pid = self._read().partition(" ")
+        if host != socket.gethostname() or not pid.isdigit():
+            return False
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False

@@ -1,0 +1,175 @@
+"""Evaluation runs end to end: the five files, resume after an interruption, refusal of other arguments,
+results independent of workers and batch size, the CLI, the Ray backend, one tiny active-inference run.
+
+Most runs use a cruise-and-brake driver defined here (it compiles in seconds); ``init``/``act`` are
+module-level so every build shares one compiled function.
+"""
+
+import json
+import math
+import socket
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from aifdrive.agents import registry
+from aifdrive.agents.base import Agent
+from aifdrive.cli import app
+from aifdrive.evaluation import experiments as ex
+from aifdrive.evaluation import store
+
+MODES = ("hesitant", "sudden_stop", "none")
+N = 5
+FILES = ("episodes.csv", "summary.json", "manifest.json", "table.md", "table.tex")
+
+
+def _init(key, params):
+    return jnp.zeros(())
+
+
+def _act(key, state, obs, params):
+    """Hold speed (``accel``); brake hard while the pedestrian is visible (obs[6])."""
+    a = jnp.where(obs[6] > 0.5, -6.0, params["accel_mps2"])
+    return jnp.stack([a, 0.0]), state, {}
+
+
+def brake_agent(name, env, accel_mps2=0.0, **unknown):
+    if unknown:  # as registry agents do
+        raise ValueError(f"unknown agent parameter {next(iter(unknown))!r}")
+    return Agent(name, {"accel_mps2": jnp.float32(accel_mps2)}, _init, _act)
+
+
+def config(**kw):
+    return ex.EvalConfig(ex.AgentSpec.of("brake", kw.pop("overrides", None), brake_agent), MODES, N, 3, **kw)
+
+
+def read(path, name):
+    return (path / name).read_text()
+
+
+def outcomes(path):
+    """episodes.csv without the columns that say how it ran (timing, batch size)."""
+    rows = store.csv_to_rows(read(path, "episodes.csv"))
+    return [{k: v for k, v in r.items() if k not in store.TIMING_COLUMNS} for r in rows]
+
+
+def same_floats(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.keys() == y.keys()
+        for k in x:
+            assert x[k] == y[k] or (isinstance(x[k], float) and math.isnan(x[k]) and math.isnan(y[k])), (k, x, y)
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    res = ex.evaluate(config(), out, batch_size=2, workers=0, progress=False)
+    return out, res
+
+
+def test_writes_the_five_files(full):
+    out, res = full
+    assert all((out / f).exists() for f in FILES) and res.complete and res.episodes_run == N * len(MODES)
+    rows = store.csv_to_rows(read(out, "episodes.csv"))
+    assert [(r["mode"], r["episode"]) for r in rows] == [(m, i) for m in MODES for i in range(N)]
+    assert set(ex.store.COLUMNS) <= set(rows[0]) and all(r["mean_plan_ms"] > 0 for r in rows)
+    assert rows[0]["seed"] == ex.episode_seed(3, "hesitant", 0)
+    summary = json.loads(read(out, "summary.json"))
+    assert set(summary["by_mode"]) == {*MODES, "all"} and summary["by_mode"]["all"]["n_episodes"] == 2 * N
+    none = summary["by_mode"]["none"]
+    assert none["pass_rate"]["mean"] == 1.0 and none["min_distance_m"] is None and none["min_ttc_s"]["mean"] == 10.0
+    manifest = json.loads(read(out, "manifest.json"))
+    assert manifest["status"] == "complete" and manifest["config"]["episodes_per_mode"] == N
+    assert manifest["config"]["agent_params_digest"] and manifest["versions"]["jax"] and "git_revision" in manifest
+    assert manifest["execution"]["batch_size"] == 2 and manifest["execution"]["workers"] == 0
+    assert "| No pedestrian | 5 | 0 |" in read(out, "table.md") and r"\begin{tabular}" in read(out, "table.tex")
+
+
+def test_resume_after_an_interruption_gives_the_same_files(full, tmp_path):
+    ref, _ = full
+    part = ex.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False, max_batches=2)
+    assert not part.complete and len(part.rows) == 4
+    assert json.loads(read(tmp_path, "manifest.json"))["status"] == "partial"
+    # what a kill leaves behind: a half-written temporary file and the dead process's lock
+    (tmp_path / "batches" / ".hesitant-00004-00004.csv.tmp999").write_text("agent,mo")
+    (tmp_path / ".lock").write_text(f"{socket.gethostname()} {2**22 + 4321}")
+    done = ex.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False)
+    assert done.complete and done.episodes_run == N * len(MODES) - 4
+    for f in ("summary.json", "table.md", "table.tex"):
+        assert read(tmp_path, f) == read(ref, f), f
+    same_floats(outcomes(tmp_path), outcomes(ref))
+    again = ex.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False)  # nothing left to run
+    assert again.episodes_run == 0 and read(tmp_path, "summary.json") == read(ref, "summary.json")
+
+
+def test_other_arguments_in_the_same_folder_are_refused(full):
+    out, _ = full
+    with pytest.raises(store.RunMismatch, match="episodes_per_mode: 5 there vs 6 now"):
+        ex.evaluate(ex.EvalConfig(config().agent, MODES, 6, 3), out, workers=0, progress=False)
+    with pytest.raises(store.RunMismatch, match=r"overrides.accel_mps2: '\(absent\)' there vs 1.0 now"):
+        ex.evaluate(config(overrides={"accel_mps2": 1.0}), out, workers=0, progress=False)
+
+
+def test_results_do_not_depend_on_workers_or_batch_size(full, tmp_path):
+    ref, _ = full
+    res = ex.evaluate(config(), tmp_path, batch_size=3, workers=2, progress=False)
+    assert res.manifest["execution"]["workers"] == 2
+    same_floats(outcomes(tmp_path), outcomes(ref))
+    assert read(tmp_path, "summary.json") == read(ref, "summary.json")
+
+
+def test_cli_evaluate_writes_the_files_and_rejects_bad_input(tmp_path, monkeypatch):
+    monkeypatch.setitem(registry.AGENTS, "brake", lambda env, **kw: brake_agent("brake", env, **kw))
+    args = ["evaluate", "--agent", "brake", "--episodes-per-mode", "2", "--modes", "sudden_stop", "--seed", "3",
+            "--out", str(tmp_path), "--workers", "0", "--batch-size", "2", "--no-progress"]  # fmt: skip
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert all((tmp_path / f).exists() for f in FILES) and "Sudden Stop" in r.output
+    r = CliRunner().invoke(app, [*args, "--set", "accel_mps2=1"])
+    assert r.exit_code == 2 and "accel_mps2" in r.output and "there vs" in r.output
+    r = CliRunner().invoke(app, [*args[:9], "--out", str(tmp_path / "x"), "--set", "bogus=1"])
+    assert r.exit_code == 2 and "bogus" in r.output and not (tmp_path / "x").exists()
+    r = CliRunner().invoke(app, [*args[:6], "hesitant,nope", "--out", str(tmp_path / "y")])
+    assert r.exit_code == 2 and "nope" in r.output
+
+
+def test_ray_backend_gives_the_same_results(full, tmp_path):
+    ray = pytest.importorskip("ray")
+    from ray import cloudpickle  # Ray's own copy
+
+    ref, _ = full
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # Ray workers cannot import tests/
+    try:
+        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+        with ex.executor_lib.make_executor("ray", workers=1) as pool:
+            ex.evaluate(config(), tmp_path, batch_size=2, executor=pool, progress=False)
+    finally:
+        ray.shutdown()
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    same_floats(outcomes(tmp_path), outcomes(ref))
+
+
+def test_tiny_active_inference_run(tmp_path):
+    """The real agent through the CLI; an episode's outcome does not depend on its batch-mates or its
+    place in the batch (what a resume or another worker changes)."""
+    sets = ["n_particles=8", "n_policies=8", "n_elites=2"]
+    args = ["evaluate", "--agent", "active_inference", "--episodes-per-mode", "2", "--modes", "sudden_stop",
+            "--out", str(tmp_path), "--workers", "0", "--batch-size", "2", "--no-progress"]  # fmt: skip
+    r = CliRunner().invoke(app, [*args, *(x for s in sets for x in ("--set", s))])
+    assert r.exit_code == 0, r.output
+    assert all((tmp_path / f).exists() for f in FILES)
+    assert "(0.008 ± 0.008)" in read(tmp_path, "table.md")  # the paper's CR of ours, sudden stop, beside ours
+    manifest = json.loads(read(tmp_path, "manifest.json"))
+    assert manifest["config"]["agent_params"]["belief"]["n_particles"] == 8
+    rows = store.csv_to_rows(read(tmp_path, "episodes.csv"))
+    spec = ex.AgentSpec.of("active_inference", ex.parse_set(sets))
+    alone = ex.run_batch(ex.BatchTask(spec, "sudden_stop", (1,), (rows[1]["seed"],), 2))  # compiled already
+    assert alone["compile_s"] == 0.0
+    again = ex.batch_rows(ex.BatchTask(spec, "sudden_stop", (1,), (rows[1]["seed"],), 2), alone, "active_inference")[0]
+    same_floats([{k: again[k] for k in rows[1] if k not in store.TIMING_COLUMNS}],
+                [{k: rows[1][k] for k in rows[1] if k not in store.TIMING_COLUMNS}])
+    assert np.isfinite(rows[0]["min_ttc_s"])
