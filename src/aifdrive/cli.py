@@ -236,5 +236,21 @@ def reproduce(
     typer.echo(f"-> {path}")
 
 
+@app.command("train-ppo")
+def train_ppo(
+    timesteps: int = typer.Option(1_000_000, min=1, help="total environment steps (the shipped checkpoint: 1,000,000)"),
+    seed: int = typer.Option(0, min=0, help="training seed (torch init, env keys, exploration)"),
+    out: Path = typer.Option(Path("runs/ppo_lstm"), help="output folder: model.zip, policy.npz, config.json, curve.csv/png, eval.json"),
+) -> None:
+    """Train the PPO-LSTM baseline (sb3-contrib RecurrentPPO, random mode per episode, one torch thread) and
+    export its actor for the JAX agent; needs torch and sb3-contrib (the package's "rl" extra)."""
+    from aifdrive.agents import ppo_lstm
+
+    try:
+        ppo_lstm.train_ppo(timesteps=timesteps, seed=seed, out=out)
+    except ImportError as err:
+        raise _bad_input(err) from None
+
+
 if __name__ == "__main__":
     app()
