@@ -9,7 +9,7 @@ from aifdrive.agents import efe, planner
 from aifdrive.world.params import make_params
 
 ENV = make_params("none")
-PP = planner.PlannerParams(n_policies=64, horizon=20, cem_iters=6, n_elites=8)
+PP = planner.PlannerParams(n_policies=64, horizon=20, cem_iters=8, n_elites=8)
 
 
 def _quadratic(target):
@@ -100,3 +100,12 @@ def test_bad_planner_parameters_are_refused():
         planner.PlannerParams(n_policies=10, n_elites=20)
     with pytest.raises(ValueError, match="temperature"):
         planner.PlannerParams(temperature=0.0)
+
+
+@pytest.mark.parametrize("horizon", [1, 5, 7])
+def test_efe_works_for_horizons_not_divisible_by_the_stride(horizon):
+    xy = jnp.zeros((3, horizon, 2))
+    ped = jnp.ones((4, horizon, 2))
+    terms = efe.step_terms(xy, xy, xy, ped, jnp.full(4, 0.25), efe.Preferences(ped_term_stride=2), ENV)
+    g, _ = efe.expected_free_energy(terms, efe.Preferences())
+    assert g.shape == (3,) and bool(jnp.all(jnp.isfinite(g)))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 
 from aifdrive import config
@@ -33,7 +34,7 @@ class Preferences:
 
     desired_speed_mps: float = ranged(10.0, 0.0, 50.0, doc="mean of the Gaussian speed preference")
     speed_std_mps: float = ranged(3.0, 0.0, 50.0, open_lo=True)
-    goal_log_prob_per_m: float = ranged(-2.0, -1e4, 0.0,
+    goal_log_prob_per_m: float = ranged(-6.0, -1e4, 0.0,
                                         doc="log P_d per metre the horizon ends behind the desired-speed drive (cost-to-go)")
     lane_center_y_m: float = ranged(0.0, -10.0, 10.0)
     lane_std_m: float = ranged(1.0, 0.0, 10.0, open_lo=True)
@@ -41,7 +42,7 @@ class Preferences:
     accel_lat_std_mps2: float = ranged(1.5, 0.0, 50.0, open_lo=True, doc="comfort")
     edge_margin_m: float = ranged(0.25, 0.0, 5.0, doc="footprint closer than this to a road edge counts as leaving it")
     edge_log_prob: float = ranged(-10.0, -1e6, 0.0, doc="log P_d(at the road edge)")
-    collision_log_prob: float = ranged(-300.0, -1e6, 0.0, doc="log P_d(o_c = 1)")
+    collision_log_prob: float = ranged(-100.0, -1e6, 0.0, doc="log P_d(o_c = 1)")
     safety_margin_m: float = ranged(1.0, 0.0, 10.0, doc="soft collision ramps from 0 at collision_dist+margin to 1 at collision_dist")
     discount: float = ranged(0.97, 0.0, 1.0, open_lo=True, doc="gamma of G = sum_k gamma^k G_k")
     epistemic_weight: float = ranged(1.0, 0.0, 1e3, doc="1 is the paper's unweighted entropy")
@@ -110,17 +111,21 @@ def visibility(ego_xy_m, ped_xy_m, env: EnvParams):
 
 
 def pedestrian_probabilities(ego_xy_m, ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams):
-    """P(o_c) and P(o_p) under the planning belief, (M, T) each: sum_n w_n z_n o_c / f_v.
+    """P(o_c) and P(o_p) under the planning belief, (M, T) each: sum_n w_n z_n o_c / f_v, where o_c is
+    the particle's soft collision status (absorbing).
 
     The M x T x N pairs dominate planning time, so they are evaluated every ``ped_term_stride`` steps
     (the last step of each block stands for the block). The particle axis is last so the sums run over
     contiguous memory.
     """
     k = prefs.ped_term_stride
-    ego, ped = ego_xy_m[:, k - 1 :: k], ped_xy_m[:, k - 1 :: k]
     horizon = ego_xy_m.shape[1]
+    steps = jnp.minimum(jnp.arange(k - 1, horizon + k - 1, k), horizon - 1)  # last step of each block
+    ego, ped = ego_xy_m[:, steps], ped_xy_m[:, steps]
     zeros = jnp.zeros(ego.shape[:2])
-    p_coll = (soft_collision(ego, ped, prefs, env) * ped_weight).sum(-1) if prefs.use_collision else zeros
+    # a collision ends the episode: predicted o_c at step k is "collided by step k" (running max over k),
+    # so a near pass costs once, however many steps it lasts, and an earlier collision costs more
+    p_coll = (jax.lax.cummax(soft_collision(ego, ped, prefs, env), axis=1) * ped_weight).sum(-1) if prefs.use_collision else zeros
     p_vis = jnp.where(visibility(ego, ped, env), ped_weight, 0.0).sum(-1) if prefs.use_epistemic else zeros
     full = lambda x: jnp.repeat(x, k, axis=-1)[:, :horizon]
     return full(p_coll), full(p_vis)

@@ -3,8 +3,11 @@
 A share ``rho_h`` of the planning particles is assigned an abnormal maneuver — Surge (dart across at
 ``surge_speed_mps``), Reverse (turn back: the lateral velocity flips), Freeze (stop where it is) —
 starting now (``onset_window_s = 0``: "what if it darts out right now?", re-asked at every planning
-step) or at an onset drawn uniformly over a window. The other particles follow the belief's own transition model: a standing
-hypothesis starts to cross after an exponential waiting time with the belief's hazard rate.
+step) or at an onset drawn uniformly over a window. The other particles follow the belief's transition
+model, except that a standing hypothesis starts to cross after an exponential waiting time with its own
+rate ``rollout_hazard_per_s`` (the filter's ``hazard_per_s`` says "it may have started while unseen" and
+drives the belief's decay without the reset; in a rollout the same rate would send every standing
+pedestrian across within the horizon, leaving the worst case to the injected maneuvers).
 Only the planner's temporary copy B'_t is touched: the belief is never modified here.
 
 Pedestrian rollouts do not depend on the ego's candidate policy, so they are drawn once per planning
@@ -33,6 +36,8 @@ class HypothesisParams:
     surge_speed_mps: float = ranged(8.0, 0.0, 20.0, doc="the fastest pedestrian the agent imagines")
     p_surge: float = ranged(1 / 3, 0.0, 1.0, doc="share of injected maneuvers that are Surge (rest split Reverse/Freeze)")
     reverse_speed_mps: float = ranged(2.0, 0.0, 20.0, doc="speed of a Reverse when the particle stands still")
+    rollout_hazard_per_s: float = ranged(0.05, 0.0, 100.0,
+                                         doc="rate at which a standing normal particle starts to cross in a rollout")
     onset_window_s: float = ranged(0.0, 0.0, 100.0, doc="maneuver onset ~ U(0, window); 0: it starts now")
     use_hypothesis_injection: bool = ranged(True, static=True)
 
@@ -61,26 +66,30 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
                       bparams, env: EnvParams):  # fmt: skip
     """Mean trajectories of every planning particle. Returns positions (N, T, 2) at steps 1..T.
 
-    Normal particles that stand still start crossing after an Exp(hazard) waiting time (one draw per
-    planning step); injected ones switch to their maneuver at ``onset_s``.
+    Normal particles keep their filtered lateral velocity; a standing one starts crossing after an
+    Exp(rollout_hazard) waiting time (one draw per planning step); injected ones switch to their
+    maneuver at ``onset_s``.
     """
     n = belief.mean.shape[0]
-    wait_s = jax.random.exponential(key, (n,)) / jnp.maximum(bparams.hazard_per_s, 1e-9)
-    normal_onset = jnp.where(belief.crossing, 0.0, wait_s)
+    wait_s = jax.random.exponential(key, (n,)) / jnp.maximum(hp.rollout_hazard_per_s, 1e-9)
     vy_now = belief.mean[:, 3]
     rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
 
     def body(mean, k):
         t_s = (k + 1) * env.dt_s
         started = t_s >= onset_s
-        # a maneuver that has not started keeps the belief's own crossing state
-        crossing = jnp.select([maneuver == NORMAL, started], [t_s >= normal_onset, jnp.ones_like(started)], belief.crossing)
+        # normal: hold the filtered lateral velocity (constant velocity), until the rollout hazard makes a
+        # standing particle start to cross at its crossing speed. The filter's "has just started" flags are
+        # not used here: it spawns them at its hazard every step, and until they show motion they would
+        # send a fifth of the particles of any standing pedestrian across the lane.
+        normal_speed = jnp.where(t_s >= wait_s, jnp.abs(belief.cross_speed_mps), vy_now)
+        held = jnp.where(started, 0.0, vy_now)  # freeze after onset, hold before
         speed = jnp.select(
             [maneuver == NORMAL, ~started, maneuver == SURGE, maneuver == REVERSE],
-            [belief.cross_speed_mps, belief.cross_speed_mps, jnp.full((n,), hp.surge_speed_mps), rev_speed],
-            jnp.zeros((n,)),  # freeze
+            [normal_speed, vy_now, jnp.full((n,), hp.surge_speed_mps), rev_speed],
+            held,
         )
-        mean = belief_lib.mean_dynamics(mean, crossing, speed, bparams, env)
+        mean = belief_lib.mean_dynamics(mean, jnp.ones((n,), bool), speed, bparams, env)
         return mean, mean[:, :2]
 
     _, pos = jax.lax.scan(body, belief.mean, jnp.arange(horizon))

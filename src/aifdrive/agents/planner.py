@@ -1,5 +1,5 @@
-"""MPPI-CEM: sample M action sequences, refit a Gaussian to the elites K times, then take the
-MPPI average with weights exp(-G / lambda) (paper section 3.5).
+"""MPPI-CEM: sample M action sequences K times, refitting a Gaussian to the elites after each of the
+first K - 1, then take the MPPI average of the K-th set with weights exp(-G / lambda) (paper 3.5).
 
 The planner knows nothing of pedestrians: it minimises any ``cost_fn(actions (M, T, 2)) -> (G (M,), aux)``.
 Sequences are perturbed with noise drawn at knots every ``knot_every`` steps and interpolated linearly
@@ -25,7 +25,7 @@ from aifdrive.world.scenario import clip_action, ego_step
 class PlannerParams:
     n_policies: int = ranged(100, 2, 100_000, static=True, doc="M, candidate action sequences per CEM iteration")
     horizon: int = ranged(40, 1, 1000, static=True, doc="T, steps")
-    cem_iters: int = ranged(8, 0, 100, static=True, doc="K, CEM refits before the MPPI average")
+    cem_iters: int = ranged(8, 1, 100, static=True, doc="K, sampling iterations: K - 1 CEM refits, then the MPPI average")
     n_elites: int = ranged(10, 1, 100_000, static=True, doc="elites of each CEM refit")
     knot_every: int = ranged(5, 1, 1000, static=True, doc="steps between noise knots")
     temperature: float = ranged(1.0, 0.0, 1e6, open_lo=True, doc="lambda of the MPPI weights exp(-G/lambda)")
@@ -105,7 +105,8 @@ def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams) -> PlanResu
         new_std = jnp.maximum(a * std + (1 - a) * elites.std(0), pp.min_std_mps2)
         return (new_mean, new_std), None
 
-    keys = jax.random.split(key, pp.cem_iters + 1)
+    # K iterations in all: K - 1 CEM refits, then the MPPI average over the K-th sample set
+    keys = jax.random.split(key, max(pp.cem_iters, 1))
     (mean, std), _ = jax.lax.scan(cem_iter, (mean_mps2, std), keys[:-1])
     cand = _sample(keys[-1], mean, std, pp, env)
     cost = cost_fn(cand)
