@@ -46,8 +46,8 @@ class Preferences:
     safety_margin_m: float = ranged(1.0, 0.0, 10.0, doc="soft collision ramps from 0 at collision_dist+margin to 1 at collision_dist")
     discount: float = ranged(0.97, 0.0, 1.0, open_lo=True, doc="gamma of G = sum_k gamma^k G_k")
     epistemic_weight: float = ranged(1.0, 0.0, 1e3, doc="1 is the paper's unweighted entropy")
-    ped_term_stride: int = ranged(2, 1, 100, static=True,
-                                  doc="evaluate the pedestrian terms (collision, visibility) every this many steps")
+    ped_term_stride: int = ranged(2, 1, 100, static=True, doc="evaluate the collision term every this many steps")
+    epistemic_stride: int = ranged(4, 1, 100, static=True, doc="evaluate the visibility entropy every this many steps")
     use_progress: bool = ranged(True, static=True)
     use_lane: bool = ranged(True, static=True)
     use_edges: bool = ranged(True, static=True)
@@ -114,21 +114,29 @@ def pedestrian_probabilities(ego_xy_m, ped_xy_m, ped_weight, prefs: Preferences,
     """P(o_c) and P(o_p) under the planning belief, (M, T) each: sum_n w_n z_n o_c / f_v, where o_c is
     the particle's soft collision status (absorbing).
 
-    The M x T x N pairs dominate planning time, so they are evaluated every ``ped_term_stride`` steps
-    (the last step of each block stands for the block). The particle axis is last so the sums run over
-    contiguous memory.
+    The M x T x N pairs dominate planning time, so they are evaluated every ``ped_term_stride`` (collision)
+    and ``epistemic_stride`` (visibility) steps; the last step of each block stands for the block. The
+    particle axis is last so the sums run over contiguous memory.
     """
-    k = prefs.ped_term_stride
     horizon = ego_xy_m.shape[1]
-    steps = jnp.minimum(jnp.arange(k - 1, horizon + k - 1, k), horizon - 1)  # last step of each block
-    ego, ped = ego_xy_m[:, steps], ped_xy_m[:, steps]
-    zeros = jnp.zeros(ego.shape[:2])
-    # a collision ends the episode: predicted o_c at step k is "collided by step k" (running max over k),
-    # so a near pass costs once, however many steps it lasts, and an earlier collision costs more
-    p_coll = (jax.lax.cummax(soft_collision(ego, ped, prefs, env), axis=1) * ped_weight).sum(-1) if prefs.use_collision else zeros
-    p_vis = jnp.where(visibility(ego, ped, env), ped_weight, 0.0).sum(-1) if prefs.use_epistemic else zeros
-    full = lambda x: jnp.repeat(x, k, axis=-1)[:, :horizon]
-    return full(p_coll), full(p_vis)
+
+    def strided(k):
+        steps = jnp.minimum(jnp.arange(k - 1, horizon + k - 1, k), horizon - 1)  # last step of each block
+        full = lambda x: jnp.repeat(x, k, axis=-1)[:, :horizon]
+        return ego_xy_m[:, steps], ped_xy_m[:, steps], full
+
+    ego, ped, full_c = strided(prefs.ped_term_stride)
+    p_coll = jnp.zeros(ego_xy_m.shape[:2])
+    if prefs.use_collision:
+        # a collision ends the episode: predicted o_c at step k is "collided by step k" (running max over k),
+        # so a near pass costs once, however many steps it lasts, and an earlier collision costs more
+        oc = jax.lax.associative_scan(jnp.maximum, soft_collision(ego, ped, prefs, env), axis=1)
+        p_coll = full_c((oc * ped_weight).sum(-1))
+    p_vis = jnp.zeros(ego_xy_m.shape[:2])
+    if prefs.use_epistemic:
+        ego, ped, full_v = strided(prefs.epistemic_stride)
+        p_vis = full_v(jnp.where(visibility(ego, ped, env), ped_weight, 0.0).sum(-1))
+    return p_coll, p_vis
 
 
 def bernoulli_entropy(p):
