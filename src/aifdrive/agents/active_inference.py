@@ -47,15 +47,19 @@ ALIASES = {"particles": "n_particles", "policies": "n_policies"}
 def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
     """AIFParams with any field of any sub-parameter set by its name (e.g. ``rho_h=0``, ``b0=0.2``,
     ``n_particles=300``, ``use_conditional_reset=False``, ``use_epistemic=False``)."""
-    p = AIFParams(env=env or EnvParams())
-    groups = {name: {} for name in ("belief", "planner", "prefs", "hyp")}
+    return route_overrides(AIFParams(env=env or EnvParams()), ("belief", "planner", "prefs", "hyp"), overrides)
+
+
+def route_overrides(params, groups: tuple, overrides: dict):
+    """Set each override on the sub-parameter group (a field of ``params``) that has a field of that name."""
+    by_group = {g: {} for g in groups}
     for key, value in overrides.items():
         key = ALIASES.get(key, key)
-        owner = [g for g in groups if key in {f.name for f in fields(getattr(p, g))}]
+        owner = [g for g in groups if key in {f.name for f in fields(getattr(params, g))}]
         if not owner:
             raise ValueError(f"unknown agent parameter {key!r}")
-        groups[owner[0]][key] = value
-    return config.replace(p, **{g: config.replace(getattr(p, g), **kw) for g, kw in groups.items() if kw})
+        by_group[owner[0]][key] = value
+    return config.replace(params, **{g: config.replace(getattr(params, g), **kw) for g, kw in by_group.items() if kw})
 
 
 class AIFState(NamedTuple):

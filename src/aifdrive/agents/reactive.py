@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from aifdrive import config
 from aifdrive.agents import efe, planner
-from aifdrive.agents.active_inference import ALIASES, plan_step
+from aifdrive.agents.active_inference import plan_step, route_overrides
 from aifdrive.agents.base import Agent
 from aifdrive.config import ranged
 from aifdrive.world.params import EnvParams
@@ -54,15 +54,7 @@ config.register(ReactiveParams)
 
 
 def make_params(env: EnvParams | None = None, **overrides) -> ReactiveParams:
-    p = ReactiveParams(env=env or EnvParams())
-    groups = {name: {} for name in ("planner", "prefs", "track")}
-    for key, value in overrides.items():
-        key = ALIASES.get(key, key)
-        owner = [g for g in groups if key in {f.name for f in fields(getattr(p, g))}]
-        if not owner:
-            raise ValueError(f"unknown agent parameter {key!r}")
-        groups[owner[0]][key] = value
-    return config.replace(p, **{g: config.replace(getattr(p, g), **kw) for g, kw in groups.items() if kw})
+    return route_overrides(ReactiveParams(env=env or EnvParams()), ("planner", "prefs", "track"), overrides)
 
 
 class ReactiveState(NamedTuple):
