@@ -138,6 +138,12 @@ def bench(
 
 _SET_HELP = "agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"
 _WORKERS_HELP = "worker processes (default: one per core; 0 = run in this process)"
+# how batches run: the same options for evaluate, ablate and reproduce
+_WORKERS = typer.Option(None, min=0, help=_WORKERS_HELP)
+_BATCH_SIZE = typer.Option(8, min=1, help="episodes per vmapped batch")
+_BACKEND = typer.Option("local", help="local (process pool) or ray")
+_ADDRESS = typer.Option(None, help="Ray cluster address (with --backend ray), e.g. auto")
+_PROGRESS = typer.Option(True, help="show progress bars")
 
 
 def _executor_options(backend: str, address: Optional[str]) -> None:
@@ -157,11 +163,11 @@ def evaluate(
     seed: int = typer.Option(0, min=0, help="run seed; episode i of mode m gets a seed derived from (seed, m, i)"),
     out: Path = typer.Option(Path("runs/evaluate"), help="output folder (rerun the same command to resume)"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help=_SET_HELP),
-    workers: Optional[int] = typer.Option(None, min=0, help=_WORKERS_HELP),
-    batch_size: int = typer.Option(8, min=1, help="episodes per vmapped batch"),
-    backend: str = typer.Option("local", help="local (process pool) or ray"),
-    address: Optional[str] = typer.Option(None, help="Ray cluster address (with --backend ray), e.g. auto"),
-    progress: bool = typer.Option(True, help="show a progress bar"),
+    workers: Optional[int] = _WORKERS,
+    batch_size: int = _BATCH_SIZE,
+    backend: str = _BACKEND,
+    address: Optional[str] = _ADDRESS,
+    progress: bool = _PROGRESS,
 ) -> None:
     """Run N episodes of each mode; write episodes.csv, summary.json, manifest.json, table.md, table.tex."""
     from aifdrive.evaluation import experiments as ex
@@ -185,11 +191,11 @@ def ablate(
     seed: int = typer.Option(0, min=0, help="run seed (the same episodes for every configuration)"),
     modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override for every configuration"),
-    workers: Optional[int] = typer.Option(None, min=0, help=_WORKERS_HELP),
-    batch_size: int = typer.Option(8, min=1, help="episodes per vmapped batch"),
-    backend: str = typer.Option("local", help="local (process pool) or ray"),
-    address: Optional[str] = typer.Option(None, help="Ray cluster address (with --backend ray)"),
-    progress: bool = typer.Option(True, help="show progress bars"),
+    workers: Optional[int] = _WORKERS,
+    batch_size: int = _BATCH_SIZE,
+    backend: str = _BACKEND,
+    address: Optional[str] = _ADDRESS,
+    progress: bool = _PROGRESS,
 ) -> None:
     """The paper's ablation: rho_H in {0, 0.1, 0.3, 0.8} at B0 = 0.8, B0 in {0, 0.2, 0.4, 0.8} at rho_H = 0.3,
     and Conditional Reset off; tables beside the paper's in OUT/ablation.md and OUT/ablation.tex."""
@@ -214,11 +220,11 @@ def reproduce(
     agents: str = typer.Option(",".join(("reactive", "rule_based", "ppo_lstm", "active_inference")),
                                help="baseline-table agents, comma-separated"),  # fmt: skip
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override (every ablation row and ours)"),
-    workers: Optional[int] = typer.Option(None, min=0, help=_WORKERS_HELP),
-    batch_size: int = typer.Option(8, min=1, help="episodes per vmapped batch"),
-    backend: str = typer.Option("local", help="local (process pool) or ray"),
-    address: Optional[str] = typer.Option(None, help="Ray cluster address (with --backend ray)"),
-    progress: bool = typer.Option(True, help="show progress bars"),
+    workers: Optional[int] = _WORKERS,
+    batch_size: int = _BATCH_SIZE,
+    backend: str = _BACKEND,
+    address: Optional[str] = _ADDRESS,
+    progress: bool = _PROGRESS,
 ) -> None:
     """The baseline table, the ablation tables and the per-mode tables, beside the paper, in one resumable
     command; writes OUT/REPRODUCTION.md."""
