@@ -67,12 +67,16 @@ def _one_candidate(speed_mps=10.0, y_m=0.0):
     return xy, v, jnp.zeros_like(v)
 
 
+def _terms(xy, v, a, ped_xy, weight, prefs):
+    return efe.step_terms(xy, v, a, efe.pedestrian_features(ped_xy, weight, prefs, ENV), prefs, ENV)
+
+
 def test_collision_term_counts_only_present_pedestrians():
     xy, v, a = _one_candidate()
     ped = jnp.broadcast_to(jnp.array([5.0, 0.0]), (2, 10, 2))  # on the ego's path
     prefs = efe.Preferences()
-    present = efe.step_terms(xy, v, a, ped, jnp.array([0.5, 0.0]), prefs, ENV)["collision"]
-    absent = efe.step_terms(xy, v, a, ped, jnp.array([0.0, 0.0]), prefs, ENV)["collision"]
+    present = _terms(xy, v, a, ped, jnp.array([0.5, 0.0]), prefs)["collision"]
+    absent = _terms(xy, v, a, ped, jnp.array([0.0, 0.0]), prefs)["collision"]
     assert float(present.sum()) > 10 * float(absent.sum()) + 1.0
 
 
@@ -82,8 +86,8 @@ def test_each_switch_turns_its_term_off(term):
     a = a + 1.0
     ped = jnp.stack([jnp.full((10,), 6.0), jnp.linspace(-4.0, 3.0, 10)], -1)[None].repeat(2, 0)
     w = jnp.array([0.5, 0.5])
-    on = efe.step_terms(xy, v, a, ped, w, efe.Preferences(), ENV)
-    off = efe.step_terms(xy, v, a, ped, w, efe.Preferences(**{f"use_{term}": False}), ENV)
+    on = _terms(xy, v, a, ped, w, efe.Preferences())
+    off = _terms(xy, v, a, ped, w, efe.Preferences(**{f"use_{term}": False}))
     assert float(jnp.abs(on[term]).sum()) > 0 and float(jnp.abs(off[term]).sum()) == 0
     for other in set(efe.TERMS) - {term}:
         np.testing.assert_array_equal(np.asarray(on[other]), np.asarray(off[other]))
@@ -106,6 +110,13 @@ def test_bad_planner_parameters_are_refused():
 def test_efe_works_for_horizons_not_divisible_by_the_stride(horizon):
     xy = jnp.zeros((3, horizon, 2))
     ped = jnp.ones((4, horizon, 2))
-    terms = efe.step_terms(xy, xy, xy, ped, jnp.full(4, 0.25), efe.Preferences(ped_term_stride=2), ENV)
+    terms = _terms(xy, xy, xy, ped, jnp.full(4, 0.25), efe.Preferences(ped_term_stride=2))
     g, _ = efe.expected_free_energy(terms, efe.Preferences())
     assert g.shape == (3,) and bool(jnp.all(jnp.isfinite(g)))
+
+
+def test_an_eye_that_can_dip_behind_the_truck_is_refused():
+    from aifdrive.agents import active_inference
+
+    with pytest.raises(ValueError, match="eye_offset_y_m"):
+        active_inference.make_params(make_params("none", eye_offset_y_m=-2.5))

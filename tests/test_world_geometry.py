@@ -85,3 +85,16 @@ def test_time_to_collision_against_stepping_in_time():
     first = np.where(inside.any(1), t[np.argmax(inside, 1)], horizon)
     assert 30 < (first < horizon).sum() < n  # both cases are exercised
     np.testing.assert_allclose(got, first, atol=2 * dt)
+
+
+def test_shadow_slopes_agree_with_the_segment_test_for_eyes_above_the_truck():
+    # the planner's two-compare visibility test, against the general one, on points everywhere
+    # (inside, beside, below and above the truck) and eyes anywhere above its top face
+    rng = np.random.default_rng(1)
+    pts = rng.uniform([-20, -9], [40, 7], (50_000, 2)).astype(np.float32)
+    eyes = rng.uniform([-30, HI[1] + 0.05], [50, 6], (50_000, 2)).astype(np.float32)
+    k_min, k_max = geometry.shadow_slopes(jnp.asarray(pts), jnp.asarray(LO), jnp.asarray(HI))
+    fast = np.asarray(geometry.hidden_by_slopes(jnp.asarray(eyes), jnp.asarray(pts), k_min, k_max))
+    ref = ~np.asarray(_visible(eyes, pts, OCC_C, OCC_S))
+    assert 0.05 < ref.mean() < 0.5  # both outcomes are well represented
+    np.testing.assert_array_equal(fast, ref)

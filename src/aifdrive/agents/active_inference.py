@@ -47,7 +47,10 @@ ALIASES = {"particles": "n_particles", "policies": "n_policies"}
 def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
     """AIFParams with any field of any sub-parameter set by its name (e.g. ``rho_h=0``, ``b0=0.2``,
     ``n_particles=300``, ``use_conditional_reset=False``, ``use_epistemic=False``)."""
-    return route_overrides(AIFParams(env=env or EnvParams()), ("belief", "planner", "prefs", "hyp"), overrides)
+    env = env or EnvParams()
+    if config.is_concrete(env):
+        efe.check_eye_above_occluder(env)
+    return route_overrides(AIFParams(env=env), ("belief", "planner", "prefs", "hyp"), overrides)
 
 
 def route_overrides(params, groups: tuple, overrides: dict):
@@ -80,10 +83,11 @@ def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences
     """cost_fn for the planner: actions (M, T, 2) -> (G (M,), discounted terms dict of (M,)).
 
     ped_xy_m (N, T, 2) are the pedestrian hypotheses' rollouts, ped_weight (N,) their w_n z_n."""
+    peds = efe.pedestrian_features(ped_xy_m, ped_weight, prefs, env)  # once, shared by all candidates
 
     def cost_fn(actions_mps2):
         xy, v, a = planner.rollout_ego(ego_xy_m, ego_v_mps, actions_mps2, env)
-        terms = efe.step_terms(xy, v, a, ped_xy_m, ped_weight, prefs, env)
+        terms = efe.step_terms(xy, v, a, peds, prefs, env)
         return efe.expected_free_energy(terms, prefs)
 
     return cost_fn

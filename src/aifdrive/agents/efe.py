@@ -17,6 +17,7 @@ Shapes: M candidates, N particles, T horizon steps.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -92,51 +93,94 @@ def ego_terms(ego_xy_m, ego_v_mps, ego_a_mps2, prefs: Preferences, env: EnvParam
     }
 
 
-def soft_collision(ego_xy_m, ped_xy_m, prefs: Preferences, env: EnvParams):
-    """Predicted o_c in [0, 1] for every (candidate, step, particle): 1 within the collision distance of
-    the footprint, ramping to 0 at ``safety_margin_m`` further out (a smooth surrogate the sampler can
-    climb). ego (M, T, 2), ped (N, T, 2) -> (M, T, N)."""
-    e, p = ego_xy_m[:, :, None, :], jnp.swapaxes(ped_xy_m, 0, 1)[None]
-    dx = jnp.abs(p[..., 0] - e[..., 0]) - 0.5 * env.ego_length_m
-    dy = jnp.abs(p[..., 1] - e[..., 1]) - 0.5 * env.ego_width_m
-    dist = jnp.sqrt(jnp.square(jnp.maximum(dx, 0.0)) + jnp.square(jnp.maximum(dy, 0.0)))
+class PedFeatures(NamedTuple):
+    """What the cost needs of the pedestrian hypotheses, computed once per planning step and shared by
+    all M x K candidate evaluations. S_c = ceil(T / ped_term_stride), S_v = ceil(T / epistemic_stride).
+    Positions are split by coordinate, steps first, so the (step, candidate, particle) pairs run over
+    contiguous particle rows."""
+
+    weight: jax.Array  # (N,) w_n z_n
+    coll_x_m: jax.Array  # (S_c, N) positions at the collision steps
+    coll_y_m: jax.Array
+    vis_xy_m: jax.Array  # (S_v, N, 2) positions at the visibility steps
+    vis_k_min: jax.Array  # (S_v, N) shadow slopes (geometry.shadow_slopes)
+    vis_k_max: jax.Array
+
+
+def strided_steps(horizon: int, stride: int):
+    """The last step of each block of ``stride`` steps; the block's value is taken there. (ceil(T/stride),)"""
+    return jnp.minimum(jnp.arange(stride - 1, horizon + stride - 1, stride), horizon - 1)
+
+
+def pedestrian_features(ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams) -> PedFeatures:
+    """ped_xy_m (N, T, 2) rollouts of the planning particles, ped_weight (N,) their w_n z_n."""
+    horizon = ped_xy_m.shape[1]
+    coll = jnp.swapaxes(ped_xy_m[:, strided_steps(horizon, prefs.ped_term_stride)], 0, 1)
+    vis = jnp.swapaxes(ped_xy_m[:, strided_steps(horizon, prefs.epistemic_stride)], 0, 1)
+    c, s = occluder(env)
+    lo, hi = geometry.box_bounds(c, s)
+    k_min, k_max = geometry.shadow_slopes(vis, lo, hi)
+    return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max)
+
+
+def check_eye_above_occluder(env: EnvParams) -> None:
+    """The planner's visibility test assumes every eye position the ego can reach lies above the truck's
+    top face (the truck is parked beside the road); refuse parameters that break it."""
+    lowest_eye_y = env.road_right_edge_y_m + 0.5 * env.ego_width_m + env.eye_offset_y_m
+    top_y = env.occ_cy_m + 0.5 * env.occ_width_m
+    if not lowest_eye_y > top_y:
+        raise ValueError(
+            f"the driver's eye must stay above the truck: road_right_edge_y_m + ego_width_m / 2 + eye_offset_y_m "
+            f"({lowest_eye_y:g}) must exceed occ_cy_m + occ_width_m / 2 ({top_y:g})"
+        )
+
+
+def soft_collision(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: EnvParams):
+    """Predicted o_c in [0, 1] for every (step, candidate, particle): 1 within the collision distance of the
+    footprint, ramping to 0 at ``safety_margin_m`` further out (a smooth surrogate the sampler can climb).
+    ego (S, M), ped (S, N) -> (S, M, N)."""
+    dx = jnp.maximum(jnp.abs(ped_x_m[:, None] - ego_x_m[..., None]) - 0.5 * env.ego_length_m, 0.0)
+    dy = jnp.maximum(jnp.abs(ped_y_m[:, None] - ego_y_m[..., None]) - 0.5 * env.ego_width_m, 0.0)
+    dist = jnp.sqrt(dx * dx + dy * dy)
     return jnp.clip((env.collision_dist_m + prefs.safety_margin_m - dist) / jnp.maximum(prefs.safety_margin_m, 1e-3), 0.0, 1.0)
 
 
-def visibility(ego_xy_m, ped_xy_m, env: EnvParams):
-    """f_v for every (candidate, step, particle). ego (M, T, 2), ped (N, T, 2) -> bool (M, T, N)."""
-    c, s = occluder(env)
-    eye = pedestrian.eye_xy(ego_xy_m, env)
-    return geometry.is_visible(eye[:, :, None], jnp.swapaxes(ped_xy_m, 0, 1)[None], c, s)
+def visibility(ego_xy_m, peds: PedFeatures, env: EnvParams):
+    """f_v for every (step, candidate, particle) at the visibility steps. ego (S_v, M, 2) -> bool (S_v, M, N)."""
+    eye = pedestrian.eye_xy(ego_xy_m, env)[:, :, None]
+    return ~geometry.hidden_by_slopes(eye, peds.vis_xy_m[:, None], peds.vis_k_min[:, None], peds.vis_k_max[:, None])
 
 
-def pedestrian_probabilities(ego_xy_m, ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams):
+def pedestrian_probabilities(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvParams):
     """P(o_c) and P(o_p) under the planning belief, (M, T) each: sum_n w_n z_n o_c / f_v, where o_c is
-    the particle's soft collision status (absorbing).
+    the particle's soft collision status (absorbing). ego_xy_m (M, T, 2).
 
     The M x T x N pairs dominate planning time, so they are evaluated every ``ped_term_stride`` (collision)
-    and ``epistemic_stride`` (visibility) steps; the last step of each block stands for the block. The
-    particle axis is last so the sums run over contiguous memory.
+    and ``epistemic_stride`` (visibility) steps; the last step of each block stands for the block.
     """
     horizon = ego_xy_m.shape[1]
-
-    def strided(k):
-        steps = jnp.minimum(jnp.arange(k - 1, horizon + k - 1, k), horizon - 1)  # last step of each block
-        full = lambda x: jnp.repeat(x, k, axis=-1)[:, :horizon]
-        return ego_xy_m[:, steps], ped_xy_m[:, steps], full
-
-    ego, ped, full_c = strided(prefs.ped_term_stride)
+    full = lambda x, k: jnp.repeat(x.T, k, axis=-1)[:, :horizon]  # (S, M) blocks -> (M, T)
     p_coll = jnp.zeros(ego_xy_m.shape[:2])
     if prefs.use_collision:
+        ego = jnp.swapaxes(ego_xy_m[:, strided_steps(horizon, prefs.ped_term_stride)], 0, 1)  # (S_c, M, 2)
+        oc = soft_collision(ego[..., 0], ego[..., 1], peds.coll_x_m, peds.coll_y_m, prefs, env)
         # a collision ends the episode: predicted o_c at step k is "collided by step k" (running max over k),
         # so a near pass costs once, however many steps it lasts, and an earlier collision costs more
-        oc = jax.lax.associative_scan(jnp.maximum, soft_collision(ego, ped, prefs, env), axis=1)
-        p_coll = full_c((oc * ped_weight).sum(-1))
+        p_coll = full(_running_max(oc) @ peds.weight, prefs.ped_term_stride)
     p_vis = jnp.zeros(ego_xy_m.shape[:2])
     if prefs.use_epistemic:
-        ego, ped, full_v = strided(prefs.epistemic_stride)
-        p_vis = full_v(jnp.where(visibility(ego, ped, env), ped_weight, 0.0).sum(-1))
+        ego = jnp.swapaxes(ego_xy_m[:, strided_steps(horizon, prefs.epistemic_stride)], 0, 1)
+        p_vis = full(jnp.where(visibility(ego, peds, env), peds.weight, 0.0).sum(-1), prefs.epistemic_stride)
     return p_coll, p_vis
+
+
+def _running_max(x):
+    """Running max over the leading (step) axis, unrolled: S is small, and on the CPU the S - 1 fused
+    maxima beat both ``associative_scan`` and ``cummax``. (S, ...) -> (S, ...)."""
+    out = [x[0]]
+    for s in range(1, x.shape[0]):
+        out.append(jnp.maximum(out[-1], x[s]))
+    return jnp.stack(out)
 
 
 def bernoulli_entropy(p):
@@ -145,15 +189,15 @@ def bernoulli_entropy(p):
     return -(p * jnp.log(p) + (1.0 - p) * jnp.log1p(-p))
 
 
-def step_terms(ego_xy_m, ego_v_mps, ego_a_mps2, ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams) -> dict:
+def step_terms(ego_xy_m, ego_v_mps, ego_a_mps2, peds: PedFeatures, prefs: Preferences, env: EnvParams) -> dict:
     """Every named term of G_k, as (M, T), before discounting; switched-off terms are zeros.
 
-    ``ped_weight`` (N,) = w_n z_n: the planning weight of a pedestrian hypothesis (absent ones cannot collide
-    and cannot be seen). The collision term is -E_w[log P_d(o_c)] with a soft o_c; the epistemic term is
+    ``peds.weight`` (N,) = w_n z_n: the planning weight of a pedestrian hypothesis (absent ones cannot
+    collide and cannot be seen). The collision term is -E_w[log P_d(o_c)] with a soft o_c; the epistemic term is
     returned as +H (it enters G with a minus sign).
     """
     terms = ego_terms(ego_xy_m, ego_v_mps, ego_a_mps2, prefs, env)
-    p_coll, p_vis = pedestrian_probabilities(ego_xy_m, ped_xy_m, ped_weight, prefs, env)
+    p_coll, p_vis = pedestrian_probabilities(ego_xy_m, peds, prefs, env)
     # -E[log P_d(o_c)] = -(p log P(1) + (1 - p) log P(0)); log P(0) = log(1 - e^{log P(1)})
     log_p1 = prefs.collision_log_prob
     log_p0 = jnp.log1p(-jnp.exp(jnp.minimum(log_p1, -1e-6)))

@@ -66,13 +66,20 @@ def rollout_ego(xy_m, v_mps, actions_mps2, env: EnvParams):
 
 
 def smooth_noise(key, m: int, horizon: int, knot_every: int):
-    """Standard normal noise (m, T, 2) drawn at knots and linearly interpolated between them."""
+    """Standard normal noise (m, T, 2) drawn at knots and linearly interpolated between them.
+
+    Antithetic: the second half of the sequences mirrors the first (noise -eps beside +eps), a standard
+    MPPI variance reduction that also halves the draws (the PRNG is a fifth of a planning step on the CPU).
+    """
     n_knots = -(-horizon // knot_every) + 1
-    knots = jax.random.normal(key, (m, n_knots, 2))
+    half = jax.random.normal(key, (-(-m // 2), n_knots, 2))
+    knots = jnp.concatenate([half, -half])[:m]
     pos = jnp.arange(horizon) / knot_every
     lo = jnp.floor(pos).astype(jnp.int32)
-    frac = (pos - lo)[None, :, None]
-    return knots[:, lo] * (1.0 - frac) + knots[:, lo + 1] * frac
+    frac = pos - lo
+    # linear interpolation as a (T, n_knots) matrix: one small matmul instead of two gathers
+    interp = jax.nn.one_hot(lo, n_knots) * (1.0 - frac)[:, None] + jax.nn.one_hot(lo + 1, n_knots) * frac[:, None]
+    return jnp.einsum("tk,mkc->mtc", interp, knots)
 
 
 def initial_std(pp: PlannerParams):

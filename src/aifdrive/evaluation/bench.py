@@ -41,18 +41,20 @@ def time_agent_step(m: int, n: int, *, repeats: int = 50, seed: int = 0, **agent
 
     env = make_params("random")
     agent = active_inference.make(env, n_policies=m, n_particles=n, **agent_overrides)
-    act = jax.jit(agent.act)
+    # parameters are compile-time constants, as for a deployed agent (and in the evaluation harness);
+    # passing all ~110 leaves as traced arguments blocks constant folding and costs about 1 ms per step
+    act = jax.jit(lambda k, s, o: agent.act(k, s, o, agent.params))
     key = jax.random.PRNGKey(seed)
     obs, _ = scenario.reset(key, env)
     state = agent.init(key, agent.params)
     t0 = time.perf_counter()
-    jax.block_until_ready(act(key, state, obs, agent.params))
+    jax.block_until_ready(act(key, state, obs))
     compile_s = time.perf_counter() - t0
     times = []
     for i in range(repeats):
         k = jax.random.fold_in(key, i)
         t0 = time.perf_counter()
-        _, state, _ = jax.block_until_ready(act(k, state, obs, agent.params))
+        _, state, _ = jax.block_until_ready(act(k, state, obs))
         times.append((time.perf_counter() - t0) * 1e3)
     t = np.asarray(times)
     paper = paper_ms(m, n)

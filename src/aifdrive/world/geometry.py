@@ -50,6 +50,39 @@ def is_visible(eye_xy, point_xy, occ_center_xy, occ_size_xy):
     return ~segment_hits_box(jnp.asarray(eye_xy), jnp.asarray(point_xy), lo, hi)
 
 
+def shadow_slopes(point_xy, lo_xy, hi_xy):
+    """The eye positions from which a point is hidden, for eyes above the box (eye_y > hi_y).
+
+    Seen from the point, the box blocks the upward rays x = px + k (y - py) with k in [k_min, k_max];
+    so an eye e above the box is blind to the point iff
+
+        k_min (e_y - p_y) <= e_x - p_x <= k_max (e_y - p_y),
+
+    two multiply-compares per (eye, point) pair instead of a segment-box test: the planner pays this
+    M x T x N times per cost evaluation and the slopes only N x T times per planning step. A point at or
+    above the box's top face is never hidden (k_min = +inf, k_max = -inf); one beside the box at its
+    height is blind to a half-line of eyes (an infinite slope). Shapes: point (..., 2); lo, hi (2,).
+    Returns (k_min, k_max), each (...,).
+    """
+    px, py = point_xy[..., 0], point_xy[..., 1]
+    a, b = lo_xy[0] - px, hi_xy[0] - px  # the box's x-extent relative to the point
+    d_lo = jnp.maximum(lo_xy[1] - py, 0.0)  # rise to the box's bottom face (0 beside or inside it)
+    d_hi = hi_xy[1] - py  # rise to the top face
+    below_top = d_hi > 0.0
+    d_hi = jnp.where(below_top, d_hi, 1.0)
+    # a ray with slope k meets the box iff k * d lies in [a, b] for some rise d in [d_lo, d_hi]
+    k_min = jnp.where(a < 0.0, jnp.where(d_lo > 0.0, a / jnp.where(d_lo > 0.0, d_lo, 1.0), -jnp.inf), a / d_hi)
+    k_max = jnp.where(b > 0.0, jnp.where(d_lo > 0.0, b / jnp.where(d_lo > 0.0, d_lo, 1.0), jnp.inf), b / d_hi)
+    return jnp.where(below_top, k_min, jnp.inf), jnp.where(below_top, k_max, -jnp.inf)
+
+
+def hidden_by_slopes(eye_xy, point_xy, k_min, k_max):
+    """The test of ``shadow_slopes`` (valid for eyes above the box). Broadcasting shapes -> bool."""
+    rise = eye_xy[..., 1] - point_xy[..., 1]
+    run = eye_xy[..., 0] - point_xy[..., 0]
+    return (rise > 0.0) & (run >= k_min * rise) & (run <= k_max * rise)
+
+
 def point_box_distance(point_xy, center_xy, size_xy):
     """Euclidean distance [m] from a point to an axis-aligned box (0 inside). Shapes (..., 2) -> (...,)."""
     lo, hi = box_bounds(center_xy, size_xy)
