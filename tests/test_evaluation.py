@@ -200,3 +200,23 @@ def test_ablation_table_layout():
     assert md.count("\n| 0.3 | 0.8 | on |") == 2 and "| 0.3 | 0.8 | off | 0 | 0 | - | - |" in md
     assert "0.095 ± 0.012 (0.095 ± 0.012)" in md
     assert tex.count(r"\midrule") == 3 and r"$\rho_H$" in tex and r"\begin{tabular}" in tex
+
+
+@pytest.mark.parametrize("mode", ["sudden_appearance", "none"])
+def test_early_stopping_outcome_equals_the_metrics_of_the_full_episode(mode):
+    # the harness runs rollout.outcome (a while_loop that stops at the end); tables must not depend on it
+    import jax
+
+    from aifdrive.agents import registry
+    from aifdrive.evaluation import rollout
+    from aifdrive.world.params import make_params
+
+    env = make_params(mode)
+    agent = registry.make("reactive", env, n_policies=16)
+    for seed in range(3):
+        k = jax.random.PRNGKey(seed)
+        full = rollout.metrics(rollout.episode(k, agent, env, keep_info=False), env)
+        short = rollout.outcome(k, agent, env)
+        assert set(full) == set(short)
+        for name in full:
+            np.testing.assert_allclose(np.asarray(short[name]), np.asarray(full[name]), equal_nan=True, err_msg=name)

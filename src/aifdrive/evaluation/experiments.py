@@ -7,8 +7,9 @@ of the three; ``aifdrive run --mode m --seed <it>`` replays it) and the key ``PR
 in, the worker, or the order. Every agent and every ablation configuration meets the same pedestrians
 (common random numbers), which sharpens comparisons between rows.
 
-Batches. Episodes run as one jitted ``vmap`` of ``rollout.episode`` scans over a fixed batch size
-(a short last batch is padded, so each worker compiles once per configuration). The agent sees the
+Batches. A batch is one jitted ``lax.map`` of ``rollout.outcome`` (an episode as a ``while_loop`` that
+stops when it ends) over a fixed batch size (a short last batch is padded, so each worker compiles once
+per configuration). The agent sees the
 world parameters of mode ``random`` (its model never knows the mode), so one compiled function serves
 every mode: the world parameters are an argument, not a constant.
 
@@ -22,7 +23,6 @@ import hashlib
 import math
 import time
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
@@ -153,12 +153,14 @@ def _batch_outcomes(init, act, name, max_steps, keys, params, env):
     agent = Agent(name, params, init, act)
 
     def one(key):
-        ep = rollout.episode(key, agent, env, keep_info=False, max_steps=max_steps)
-        out = rollout.metrics(ep, env)
-        out["ped_mode"] = jnp.where(ep.state.ped.exists[0], ep.state.ped.mode[0], NONE)
+        out = rollout.outcome(key, agent, env, max_steps=max_steps)
+        ped = rollout.initial_state(key, env).ped
+        out["ped_mode"] = jnp.where(ped.exists, ped.mode, NONE)
         return out
 
-    return jax.vmap(one)(keys)
+    # one episode after another (lax.map), not a vmap: each stops when it ends, and on the CPU a vmapped
+    # planner step costs about twice as much per episode (measured: 11.6 vs 5.7 ms at M = N = 100)
+    return jax.lax.map(one, keys)
 
 
 def _keys(seeds: Sequence[int]):
@@ -176,24 +178,27 @@ def _signature(tree) -> tuple:
 
 
 def _compiled(spec: AgentSpec, batch_size: int, env) -> tuple[Any, Any, float]:
-    """(agent, compiled batch function, compile seconds: 0 when already compiled in this process).
-    Configurations that differ only in parameter values (rho_H, B0, ...) share one executable."""
+    """(agent, compiled batch function (keys, env) -> outcomes, compile seconds: 0 when already compiled
+    in this process). The agent's parameters are compile-time constants (folding them saves about a fifth
+    of a planning step on the CPU, against one compile per configuration and worker); the world's are an
+    argument, so one executable serves every mode."""
     import jax
 
     agent = _AGENTS.get(spec) or _AGENTS.setdefault(spec, spec.build())
-    key = (agent.init, agent.act, agent.name, _signature(agent.params), _signature(env), int(env.max_steps), batch_size)
+    key = (spec, _signature(env), int(env.max_steps), batch_size)
     if key in _COMPILED:
         return agent, _COMPILED[key], 0.0
-    fn = jax.jit(partial(_batch_outcomes, agent.init, agent.act, agent.name, int(env.max_steps)))
+    fn = jax.jit(lambda keys, world: _batch_outcomes(agent.init, agent.act, agent.name, int(env.max_steps),
+                                                     keys, agent.params, world))  # fmt: skip
     t0 = time.perf_counter()
-    _COMPILED[key] = fn.lower(_keys([0] * batch_size), agent.params, env).compile()
+    _COMPILED[key] = fn.lower(_keys([0] * batch_size), env).compile()
     return agent, _COMPILED[key], time.perf_counter() - t0
 
 
 def run_batch(task: BatchTask) -> dict:
     """Outcomes of a batch: {"outcomes": {metric: (n,) array}, "wall_s", "compile_s", "mean_plan_ms"}.
-    ``mean_plan_ms`` = wall time of the batch / (scan steps x batch size): one agent step of one episode,
-    amortised over the batch (world step and metrics included)."""
+    ``mean_plan_ms`` = wall time of the batch / the steps its episodes ran (padding included): one agent
+    step of one episode (world step and metrics included)."""
     import jax
 
     env = make_params(task.mode)
@@ -202,13 +207,13 @@ def run_batch(task: BatchTask) -> dict:
     seeds = list(task.seeds) + [task.seeds[-1]] * (task.batch_size - n)  # padding: discarded below
     keys = _keys(seeds)
     t0 = time.perf_counter()
-    out = jax.block_until_ready(compiled(keys, agent.params, env))
+    out = jax.block_until_ready(compiled(keys, env))
     wall_s = time.perf_counter() - t0
     return {
         "outcomes": {k: np.asarray(v)[:n] for k, v in out.items()},
         "wall_s": wall_s,
         "compile_s": compile_s,
-        "mean_plan_ms": wall_s * 1e3 / (int(env.max_steps) * task.batch_size),
+        "mean_plan_ms": wall_s * 1e3 / max(int(np.sum(out["n_steps"])), 1),
     }
 
 

@@ -26,6 +26,11 @@ class Episode(NamedTuple):
     info: dict  # agent info per step, (S+1, ...) (empty when not kept)
 
 
+def initial_state(key, env: EnvParams) -> scenario.EnvState:
+    """The world state an episode with this key starts from (as ``episode`` and ``outcome`` draw it)."""
+    return scenario.reset(jax.random.split(key, 3)[0], env)[1]
+
+
 def episode(key, agent: Agent, env: EnvParams, *, keep_info: bool = True, max_steps: int | None = None) -> Episode:
     """Run one episode as a scan. Pure: jit it with ``agent`` and ``env`` closed over or as arguments."""
     n = int(max_steps if max_steps is not None else env.max_steps)
@@ -75,4 +80,38 @@ def metrics(ep: Episode, env: EnvParams) -> dict:
         "min_distance_m": jnp.min(jnp.where(alive, dist, jnp.inf)),
         "min_ttc_s": jnp.min(jnp.where(alive, ttc, env.ttc_cap_s)),
         "n_steps": n_steps,
+    }
+
+
+def outcome(key, agent: Agent, env: EnvParams, *, max_steps: int | None = None) -> dict:
+    """``metrics(episode(key, agent, env), env)`` without storing the episode: a ``while_loop`` that stops
+    when the episode ends, keeping running minima. The same numbers for the same key (same keys, same
+    order of random draws), and for a single episode it skips the frozen steps after the end, which the
+    fixed-length scan must run (vmapped, a while_loop runs until the batch's last episode ends instead).
+    """
+    n = int(max_steps if max_steps is not None else env.max_steps)
+    k_reset, k_init, k_loop = jax.random.split(key, 3)
+    obs0, s0 = scenario.reset(k_reset, env)
+    keys = jax.random.split(k_loop, n)
+
+    def body(carry):
+        obs, s, a_state, _, t, min_d, min_ttc = carry
+        k_act, k_step = jax.random.split(keys[t])
+        action, a_state, _ = agent.act(k_act, a_state, obs, agent.params)
+        obs, s, _, term, trunc, _ = scenario.step(k_step, s, action, env)
+        min_d = jnp.minimum(min_d, scenario.ped_distance_m(s.ego_xy_m, s.ped, env))
+        min_ttc = jnp.minimum(min_ttc, scenario.ttc_s(s, env))
+        return obs, s, a_state, term | trunc, t + 1, min_d, min_ttc
+
+    init = (obs0, s0, agent.init(k_init, agent.params), jnp.array(False), jnp.array(0, jnp.int32),
+            scenario.ped_distance_m(s0.ego_xy_m, s0.ped, env), jnp.minimum(scenario.ttc_s(s0, env), env.ttc_cap_s))  # fmt: skip
+    _, s, _, _, t, min_d, min_ttc = jax.lax.while_loop(lambda c: ~c[3] & (c[4] < n), body, init)
+    return {
+        "collided": s.collided,
+        "passed": s.reached_goal & ~s.collided,
+        "timed_out": ~s.collided & ~s.reached_goal,
+        "pass_time_s": jnp.where(s.reached_goal & ~s.collided, t * env.dt_s, jnp.nan),
+        "min_distance_m": min_d,
+        "min_ttc_s": min_ttc,
+        "n_steps": t,
     }
