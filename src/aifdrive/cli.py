@@ -242,6 +242,35 @@ def reproduce(
     typer.echo(f"-> {path}")
 
 
+@app.command()
+def figures(
+    out: Path = typer.Option(Path("docs/figures"), help="output folder for figure_{1,4,5,6,7}.{png,pdf}, animation.gif/.mp4, figures.json"),
+    seed: int = typer.Option(0, min=0, help="first seed searched (seeds SEED .. SEED + SEARCH - 1, mode random)"),
+    search: int = typer.Option(8, min=1, max=64, help="seeds searched per figure for the episode that shows its point"),
+    animate: bool = typer.Option(True, help="write animation.gif (and .mp4 where imageio-ffmpeg is installed)"),
+) -> None:
+    """Regenerate the paper's figures 1, 4, 5, 6, 7 and an episode animation from the project's own runs
+    (fixed seeds; which seed each figure shows, and why, is written to figures.json)."""
+    import time
+
+    from aifdrive.evaluation import simulate as sim
+    from aifdrive.viz import figures as figs
+
+    try:  # every input is checked before anything runs
+        sim.validate_seed(seed)
+        sim.validate_seed(seed + search - 1)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"out must be a directory; {out} is a file")
+    except ValueError as err:
+        raise _bad_input(err) from None
+    t0 = time.perf_counter()
+    rec = figs.make_all(out, seed, n_search=search, animate=animate, progress=lambda m: typer.echo(m, err=True))
+    for n in (1, 4, 5, 6):
+        f = rec[f"figure_{n}"]
+        typer.echo(f"figure {n}: seed {f['seed']}" + ("" if f.get("decisive", True) else " (not decisive; see figures.json)"))
+    typer.echo(f"{len(rec['files'])} files in {time.perf_counter() - t0:.0f} s -> {out}")
+
+
 @app.command("train-ppo")
 def train_ppo(
     timesteps: int = typer.Option(1_000_000, min=1, help="total environment steps (the shipped checkpoint: 1,000,000)"),
