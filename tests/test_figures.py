@@ -128,3 +128,11 @@ def test_cli_rejects_a_file_as_out(tmp_path):
     f.write_text("x")
     res = runner.invoke(app, ["figures", "--out", str(f)])
     assert res.exit_code == 2 and "directory" in res.output
+
+
+def test_the_last_row_of_a_full_length_episode_keeps_its_belief(tiny_traces):
+    """rollout pads the final state's info with zeros; a trace repeats the step before instead."""
+    for tr in tiny_traces:
+        if len(tr["t_s"]) == 13:  # ran to max_steps
+            assert tr["presence_belief"][-1] == tr["presence_belief"][-2] > 0
+            assert np.array_equal(tr["infos"]["particles_xy"][-1], tr["infos"]["particles_xy"][-2])

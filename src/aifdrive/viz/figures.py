@@ -140,12 +140,19 @@ def to_trace(states, infos: Mapping, env: EnvParams, alive=None, actions=None, r
                 "ego_vx_mps": host.ego_v_mps[:, 0], "ego_vy_mps": host.ego_v_mps[:, 1],
                 **{k: info[k] for k in trace.TRACE_COLUMNS if k in info}}  # fmt: skip
     tr["speed_mps"] = np.hypot(tr["ego_vx_mps"], tr["ego_vy_mps"])
-    if "presence_belief" in infos:
-        tr["presence_belief"] = np.asarray(infos["presence_belief"])[:n]
-    cut = lambda a: np.asarray(a)[:n]
-    tr["states"] = jax.tree.map(cut, states)
+    total = len(np.asarray(states.step))
+
+    def cut(a):
+        a = np.asarray(a)[:n].copy()
+        if n == total and n > 1:  # rollout pads the info of the final state with zeros: repeat the one before
+            a[-1] = a[-2]
+        return a
+
+    tr["states"] = jax.tree.map(lambda a: np.asarray(a)[:n], states)
     tr["infos"] = {k: cut(v) for k, v in infos.items()}
-    tr["actions_mps2"] = None if actions is None else cut(actions)
+    if "presence_belief" in infos:
+        tr["presence_belief"] = tr["infos"]["presence_belief"]
+    tr["actions_mps2"] = None if actions is None else np.asarray(actions)[:n]
     collided, passed = bool(tr["collided"][-1]), bool(tr["reached_goal"][-1])
     tr["outcome"] = trace.outcome(collided, passed)
     tr["mode"] = MODE_NAMES[int(tr["ped_mode"][0])] if tr["ped_exists"][0] else "none"
@@ -348,6 +355,8 @@ def animation(tr: Mapping, env: EnvParams, out_dir: Path | str, name: str = "ani
     n = len(tr["t_s"])
     rec = single.EpisodeRecord(states=tr["states"], actions_mps2=tr["actions_mps2"], infos=tr["infos"],
                                plan_ms=np.zeros(n), compile_s=0.0)  # fmt: skip
+    if tr.get("mode") in MODE_NAMES:  # the caption names the mode drawn, not "random"
+        env = env.replace(mode=tr["mode"])
     frames = single.frames(rec, env)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
