@@ -2,7 +2,7 @@
 
     python benchmarks/behaviour.py --episodes 20 [--agent active_inference] [key=value ...]
 
-Episodes are ``rollout.episode`` scans vmapped over a batch of seeds; the same seeds for every mode and
+Episodes are ``rollout.outcome`` while-loops mapped over a batch of seeds; the same seeds for every mode and
 configuration (episode i of every mode uses seed base_seed + i).
 """
 
@@ -34,7 +34,8 @@ def evaluate(overrides: dict, modes, episodes: int, seed: int, batch: int):
     for mode in modes:
         env = make_params(mode)
         agent = active_inference.make(env, **overrides)
-        fn = jax.jit(jax.vmap(lambda k: rollout.metrics(rollout.episode(k, agent, env, keep_info=False), env)))
+        # one episode after another, each stopping when it ends (as the evaluation harness runs them)
+        fn = jax.jit(lambda keys: jax.lax.map(lambda k: rollout.outcome(k, agent, env), keys))
         res = []
         for start in range(0, episodes, batch):
             keys = jax.vmap(jax.random.PRNGKey)(np.arange(seed + start, seed + min(start + batch, episodes)))
