@@ -26,16 +26,22 @@ class Episode(NamedTuple):
     info: dict  # agent info per step, (S+1, ...) (empty when not kept)
 
 
+def start(key, env: EnvParams):
+    """How every episode with this key begins: (obs0, state0, agent-init key, loop key)."""
+    k_reset, k_init, k_loop = jax.random.split(key, 3)
+    obs0, s0 = scenario.reset(k_reset, env)
+    return obs0, s0, k_init, k_loop
+
+
 def initial_state(key, env: EnvParams) -> scenario.EnvState:
     """The world state an episode with this key starts from (as ``episode`` and ``outcome`` draw it)."""
-    return scenario.reset(jax.random.split(key, 3)[0], env)[1]
+    return start(key, env)[1]
 
 
 def episode(key, agent: Agent, env: EnvParams, *, keep_info: bool = True, max_steps: int | None = None) -> Episode:
     """Run one episode as a scan. Pure: jit it with ``agent`` and ``env`` closed over or as arguments."""
     n = int(max_steps if max_steps is not None else env.max_steps)
-    k_reset, k_init, k_loop = jax.random.split(key, 3)
-    obs0, s0 = scenario.reset(k_reset, env)
+    obs0, s0, k_init, k_loop = start(key, env)
     a0 = agent.init(k_init, agent.params)
 
     def body(carry, k):
@@ -90,8 +96,7 @@ def outcome(key, agent: Agent, env: EnvParams, *, max_steps: int | None = None) 
     fixed-length scan must run (vmapped, a while_loop runs until the batch's last episode ends instead).
     """
     n = int(max_steps if max_steps is not None else env.max_steps)
-    k_reset, k_init, k_loop = jax.random.split(key, 3)
-    obs0, s0 = scenario.reset(k_reset, env)
+    obs0, s0, k_init, k_loop = start(key, env)
     keys = jax.random.split(k_loop, n)
 
     def body(carry):
@@ -104,13 +109,13 @@ def outcome(key, agent: Agent, env: EnvParams, *, max_steps: int | None = None) 
         return obs, s, a_state, term | trunc, t + 1, min_d, min_ttc
 
     init = (obs0, s0, agent.init(k_init, agent.params), jnp.array(False), jnp.array(0, jnp.int32),
-            scenario.ped_distance_m(s0.ego_xy_m, s0.ped, env), jnp.minimum(scenario.ttc_s(s0, env), env.ttc_cap_s))  # fmt: skip
+            scenario.ped_distance_m(s0.ego_xy_m, s0.ped, env), scenario.ttc_s(s0, env))  # fmt: skip
     _, s, _, _, t, min_d, min_ttc = jax.lax.while_loop(lambda c: ~c[3] & (c[4] < n), body, init)
-    return {
+    return {  # reached_goal already excludes a collision (scenario.step)
         "collided": s.collided,
-        "passed": s.reached_goal & ~s.collided,
+        "passed": s.reached_goal,
         "timed_out": ~s.collided & ~s.reached_goal,
-        "pass_time_s": jnp.where(s.reached_goal & ~s.collided, t * env.dt_s, jnp.nan),
+        "pass_time_s": jnp.where(s.reached_goal, t * env.dt_s, jnp.nan),
         "min_distance_m": min_d,
         "min_ttc_s": min_ttc,
         "n_steps": t,

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from aifdrive.agents.base import Agent
-from aifdrive.evaluation import trace
+from aifdrive.evaluation import rollout, trace
 from aifdrive.world import scenario
 from aifdrive.world.params import MODE_NAMES, EnvParams
 
@@ -31,11 +31,9 @@ class EpisodeRecord:
 
 def run_episode(agent: Agent, env: EnvParams, seed: int) -> EpisodeRecord:
     """Run one episode, keys derived from ``seed`` as in ``rollout.episode`` (same outcome as the scan)."""
-    key = jax.random.PRNGKey(seed)
-    k_reset, k_init, k_loop = jax.random.split(key, 3)
+    obs, s, k_init, k_loop = jax.jit(rollout.start)(jax.random.PRNGKey(seed), env)
     act = jax.jit(agent.act)
     step = jax.jit(scenario.step)
-    obs, s = jax.jit(scenario.reset)(k_reset, env)
     a_state = agent.init(k_init, agent.params)
     states, actions, infos, plan_ms = [s], [], [], []
     t0 = time.perf_counter()
