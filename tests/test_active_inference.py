@@ -83,6 +83,15 @@ def test_switches_change_what_they_claim(override, check):
     assert check(info)
 
 
+def test_surge_darts_out_from_hiding_speeds_up_a_walker_and_freezes_one_seen_standing():
+    hp = hypotheses.HypothesisParams()
+    vy = jnp.array([0.0, 0.0, 1.5, -1.5, 1.5])
+    seen = jnp.array([False, True, True, True, False])
+    np.testing.assert_allclose(np.asarray(hypotheses.surge_speed(vy, seen, hp)), [8.0, 0.0, 8.0, -8.0, 8.0])
+    literal = hypotheses.HypothesisParams(seen_standing_surge=True)
+    assert float(hypotheses.surge_speed(vy, seen, literal)[1]) == 8.0
+
+
 def test_unknown_or_bad_agent_parameters_are_refused():
     with pytest.raises(ValueError, match="unknown agent parameter"):
         active_inference.make(ENV, rho=0.3)
@@ -111,8 +120,6 @@ def test_slows_before_the_truck_while_the_hiding_place_is_unresolved(empty_road_
     assert before.min() < 8.5, "no caution while the hiding place is unresolved"
 
 
-@pytest.mark.xfail(strict=True, reason="known: on the empty road the agent stops beside the truck and waits "
-                   "(about 8 s with seed 0) before it goes on; docs/model.md, Planner, known limits")
 def test_recovers_speed_once_the_hiding_place_is_resolved(empty_road_speeds):
     x, v, alive = empty_road_speeds[0.8]
     assert alive.sum() < 120, "it should reach the goal well within the episode"

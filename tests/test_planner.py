@@ -99,9 +99,36 @@ def test_visibility_entropy_peaks_at_one_half():
     assert int(jnp.argmax(h)) == 50 and float(h[0]) < 1e-5 and abs(float(h[50]) - np.log(2)) < 1e-6
 
 
+def test_primitives_cycle_from_full_brake_to_full_throttle_and_keep_the_lateral():
+    cand = jax.random.normal(jax.random.PRNGKey(0), (12, 6, 2))
+    out = planner.with_primitives(cand, 8, ENV)
+    levels = np.linspace(ENV.ego_accel_lon_min_mps2, ENV.ego_accel_lon_max_mps2, 4)
+    np.testing.assert_allclose(np.asarray(out[1:9, :, 0]), np.repeat(np.tile(levels, 2)[:, None], 6, 1), atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(out[:, :, 1]), np.asarray(cand[:, :, 1]))
+    np.testing.assert_array_equal(np.asarray(out[0]), np.asarray(cand[0]))  # the mean's slot is kept
+    np.testing.assert_array_equal(np.asarray(out[9:]), np.asarray(cand[9:]))
+
+
+def test_primitives_let_the_plan_leave_a_braking_local_optimum():
+    # two basins per step: hard braking (local, cost 0) and full throttle (global, cost -1); the warm
+    # start sits in the braking basin, the std cannot reach the other one
+    def cost(a):
+        lon = a[..., 0]
+        return jnp.sum(jnp.minimum(jnp.square(lon + 6.0), jnp.square(lon - 3.0) - 1.0), axis=1)
+
+    start = jnp.full((PP.horizon, 2), -6.0).at[:, 1].set(0.0)
+    narrow = dict(init_std_lon_mps2=0.5, init_std_lat_mps2=0.1)
+    plan = lambda n: planner.plan(jax.random.PRNGKey(2), start, cost, planner.PlannerParams(
+        n_policies=64, horizon=PP.horizon, n_elites=8, n_primitives=n, **narrow), ENV)  # fmt: skip
+    assert float(plan(0).actions_mps2[:, 0].mean()) < -5.0
+    assert float(plan(8).actions_mps2[:, 0].mean()) > 2.5
+
+
 def test_bad_planner_parameters_are_refused():
     with pytest.raises(ValueError, match="n_elites"):
         planner.PlannerParams(n_policies=10, n_elites=20)
+    with pytest.raises(ValueError, match="n_primitives"):
+        planner.PlannerParams(n_policies=10, n_elites=5, n_primitives=10)
     with pytest.raises(ValueError, match="temperature"):
         planner.PlannerParams(temperature=0.0)
 

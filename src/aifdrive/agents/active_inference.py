@@ -21,6 +21,7 @@ from aifdrive import config
 from aifdrive.agents import belief as belief_lib
 from aifdrive.agents import efe, hypotheses, planner
 from aifdrive.agents.base import Agent
+from aifdrive.world import scenario
 from aifdrive.world.params import EnvParams
 
 
@@ -110,7 +111,8 @@ def act(key, state: AIFState, obs, params: AIFParams):
     ego_xy, ego_v = obs[0:2], obs[2:4]
     # B'_t: the planner's temporary copy with injected maneuvers; the belief itself is untouched
     maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], params.hyp)
-    ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env)
+    seen_now = scenario.visible(ego_xy, bel.mean[:, :2], env)
+    ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env, seen_now)
     ped_weight = jnp.exp(bel.log_w) * bel.z
     res, terms, planned_xy = plan_step(k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env)
     info = {

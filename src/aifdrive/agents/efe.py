@@ -35,7 +35,7 @@ class Preferences:
 
     desired_speed_mps: float = ranged(10.0, 0.0, 50.0, doc="mean of the Gaussian speed preference")
     speed_std_mps: float = ranged(3.0, 0.0, 50.0, open_lo=True)
-    goal_log_prob_per_m: float = ranged(-6.0, -1e4, 0.0,
+    goal_log_prob_per_m: float = ranged(-10.0, -1e4, 0.0,
                                         doc="log P_d per metre the horizon ends behind the desired-speed drive (cost-to-go)")
     lane_center_y_m: float = ranged(0.0, -10.0, 10.0)
     lane_std_m: float = ranged(1.0, 0.0, 10.0, open_lo=True)

@@ -39,6 +39,9 @@ class HypothesisParams:
     rollout_hazard_per_s: float = ranged(0.05, 0.0, 100.0,
                                          doc="rate at which a standing normal particle starts to cross in a rollout")
     onset_window_s: float = ranged(0.0, 0.0, 100.0, doc="maneuver onset ~ U(0, window); 0: it starts now")
+    moving_speed_mps: float = ranged(0.5, 0.0, 20.0, doc="a particle faster than this (laterally) is moving: it surges along its motion")
+    seen_standing_surge: bool = ranged(False, static=True,
+                                       doc="True: a standing particle the ego sees now may also dart out now (else it freezes)")
     use_hypothesis_injection: bool = ranged(True, static=True)
 
     def __post_init__(self):
@@ -62,9 +65,21 @@ def inject(key, n: int, hp: HypothesisParams):
     return maneuver.astype(jnp.int32), onset_s
 
 
+def surge_speed(vy_mps, seen_now, hp: HypothesisParams):
+    """Lateral speed of a Surge, (N,). A moving particle speeds up along its motion (a deceptive walker
+    breaking into a run); a standing one out of view darts out across the road (the occluded pedestrian).
+    A standing one in view freezes instead (unless ``seen_standing_surge``): imagined darting out *now*,
+    again at every step, it is a threat the ego can never outwait, and the agent would wait forever beside
+    any pedestrian that stands at the kerb or in the road."""
+    dart = jnp.where(jnp.abs(vy_mps) > hp.moving_speed_mps, jnp.sign(vy_mps), 1.0) * hp.surge_speed_mps
+    frozen = seen_now & (jnp.abs(vy_mps) <= hp.moving_speed_mps) & (not hp.seen_standing_surge)
+    return jnp.where(frozen, 0.0, dart)
+
+
 def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon: int, hp: HypothesisParams,
-                      bparams, env: EnvParams):  # fmt: skip
+                      bparams, env: EnvParams, seen_now):  # fmt: skip
     """Mean trajectories of every planning particle. Returns positions (N, T, 2) at steps 1..T.
+    ``seen_now`` (N,) bool: the particle's position is in the ego's view now.
 
     Normal particles keep their filtered lateral velocity; a standing one starts crossing after an
     Exp(rollout_hazard) waiting time (one draw per planning step); injected ones switch to their
@@ -73,6 +88,7 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     n = belief.mean.shape[0]
     wait_s = jax.random.exponential(key, (n,)) / jnp.maximum(hp.rollout_hazard_per_s, 1e-9)
     vy_now = belief.mean[:, 3]
+    surge = surge_speed(vy_now, seen_now, hp)
     rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
 
     def body(mean, k):
@@ -86,7 +102,7 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
         held = jnp.where(started, 0.0, vy_now)  # freeze after onset, hold before
         speed = jnp.select(
             [maneuver == NORMAL, ~started, maneuver == SURGE, maneuver == REVERSE],
-            [normal_speed, vy_now, jnp.full((n,), hp.surge_speed_mps), rev_speed],
+            [normal_speed, vy_now, surge, rev_speed],
             held,
         )
         mean = belief_lib.mean_dynamics(mean, jnp.ones((n,), bool), speed, bparams, env)

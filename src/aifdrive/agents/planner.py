@@ -33,12 +33,16 @@ class PlannerParams:
     init_std_lat_mps2: float = ranged(1.0, 0.0, 50.0, open_lo=True)
     min_std_mps2: float = ranged(0.05, 0.0, 50.0, doc="floor of the refitted std")
     cem_smoothing: float = ranged(0.2, 0.0, 1.0, doc="share of the old mean/std kept at each refit")
+    n_primitives: int = ranged(16, 0, 100_000, static=True,
+                               doc="candidates of constant longitudinal acceleration (brake .. throttle) in every sample set")
 
     def __post_init__(self):
         if config.is_concrete(self):
             config.check_ranges(self)
             if self.n_elites > self.n_policies:
                 raise ValueError(f"n_elites must be at most n_policies ({self.n_policies}); got {self.n_elites}")
+            if self.n_primitives > self.n_policies - 1:
+                raise ValueError(f"n_primitives must be at most n_policies - 1 ({self.n_policies - 1}); got {self.n_primitives}")
 
 
 config.register(PlannerParams)
@@ -91,10 +95,22 @@ def shift_plan(actions_mps2):
     return jnp.concatenate([actions_mps2[1:], actions_mps2[-1:]], axis=0)
 
 
+def with_primitives(cand, n: int, env: EnvParams):
+    """Give candidates 1..n a constant longitudinal acceleration, cycling through 4 levels evenly from the
+    strongest braking to full throttle; their lateral profiles stay as sampled. cand (M, T, 2).
+
+    Why: the Gaussian around a warm start cannot leave a braking plan once the car stands (braking at
+    rest costs nothing, so the mean drifts to hard braking and "go" lies many std away); these give the
+    refit a way out at every step (going, with varied swerves) and always offer a full brake."""
+    levels = jnp.linspace(env.ego_accel_lon_min_mps2, env.ego_accel_lon_max_mps2, 4)
+    lon = jnp.broadcast_to(levels[jnp.arange(n) % 4][:, None], (n, cand.shape[1]))
+    return cand.at[1 : 1 + n, :, 0].set(lon)
+
+
 def _sample(key, mean, std, pp: PlannerParams, env: EnvParams):
     noise = smooth_noise(key, pp.n_policies, pp.horizon, pp.knot_every)
-    noise = noise.at[0].set(0.0)  # keep the current mean among the candidates
-    return clip_action(mean[None] + std[None] * noise, env)
+    cand = mean[None] + std[None] * noise.at[0].set(0.0)  # keep the current mean among the candidates
+    return clip_action(with_primitives(cand, pp.n_primitives, env), env)
 
 
 def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams) -> PlanResult:
