@@ -118,17 +118,19 @@ def test_primitives_let_the_plan_leave_a_braking_local_optimum():
 
     start = jnp.full((PP.horizon, 2), -6.0).at[:, 1].set(0.0)
     narrow = dict(init_std_lon_mps2=0.5, init_std_lat_mps2=0.1)
-    plan = lambda n: planner.plan(jax.random.PRNGKey(2), start, cost, planner.PlannerParams(
-        n_policies=64, horizon=PP.horizon, n_elites=8, n_primitives=n, **narrow), ENV)  # fmt: skip
-    assert float(plan(0).actions_mps2[:, 0].mean()) < -5.0
-    assert float(plan(8).actions_mps2[:, 0].mean()) > 2.5
+    plan = lambda share: planner.plan(jax.random.PRNGKey(2), start, cost, planner.PlannerParams(
+        n_policies=64, horizon=PP.horizon, n_elites=8, primitive_share=share, **narrow), ENV)  # fmt: skip
+    assert float(plan(0.0).actions_mps2[:, 0].mean()) < -5.0
+    assert float(plan(0.125).actions_mps2[:, 0].mean()) > 2.5  # 8 of 64
 
 
 def test_bad_planner_parameters_are_refused():
     with pytest.raises(ValueError, match="n_elites"):
         planner.PlannerParams(n_policies=10, n_elites=20)
-    with pytest.raises(ValueError, match="n_primitives"):
-        planner.PlannerParams(n_policies=10, n_elites=5, n_primitives=10)
+    with pytest.raises(ValueError, match="primitive_share"):
+        planner.PlannerParams(primitive_share=0.6)
+    assert planner.n_primitives(planner.PlannerParams()) == 16
+    assert planner.n_primitives(planner.PlannerParams(n_policies=2, n_elites=1, primitive_share=0.5)) == 1
     with pytest.raises(ValueError, match="temperature"):
         planner.PlannerParams(temperature=0.0)
 

@@ -33,19 +33,22 @@ class PlannerParams:
     init_std_lat_mps2: float = ranged(1.0, 0.0, 50.0, open_lo=True)
     min_std_mps2: float = ranged(0.05, 0.0, 50.0, doc="floor of the refitted std")
     cem_smoothing: float = ranged(0.2, 0.0, 1.0, doc="share of the old mean/std kept at each refit")
-    n_primitives: int = ranged(16, 0, 100_000, static=True,
-                               doc="candidates of constant longitudinal acceleration (brake .. throttle) in every sample set")
+    primitive_share: float = ranged(0.16, 0.0, 0.5, static=True,
+                                    doc="share of every sample set given a constant longitudinal acceleration (brake .. throttle)")
 
     def __post_init__(self):
         if config.is_concrete(self):
             config.check_ranges(self)
             if self.n_elites > self.n_policies:
                 raise ValueError(f"n_elites must be at most n_policies ({self.n_policies}); got {self.n_elites}")
-            if self.n_primitives > self.n_policies - 1:
-                raise ValueError(f"n_primitives must be at most n_policies - 1 ({self.n_policies - 1}); got {self.n_primitives}")
 
 
 config.register(PlannerParams)
+
+
+def n_primitives(pp: PlannerParams) -> int:
+    """round(primitive_share M) (16 at M = 100), never the mean's slot 0."""
+    return min(round(pp.primitive_share * pp.n_policies), pp.n_policies - 1)
 
 
 class PlanResult(NamedTuple):
@@ -110,7 +113,7 @@ def with_primitives(cand, n: int, env: EnvParams):
 def _sample(key, mean, std, pp: PlannerParams, env: EnvParams):
     noise = smooth_noise(key, pp.n_policies, pp.horizon, pp.knot_every)
     cand = mean[None] + std[None] * noise.at[0].set(0.0)  # keep the current mean among the candidates
-    return clip_action(with_primitives(cand, pp.n_primitives, env), env)
+    return clip_action(with_primitives(cand, n_primitives(pp), env), env)
 
 
 def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams) -> PlanResult:
