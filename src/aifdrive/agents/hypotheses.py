@@ -71,8 +71,9 @@ def surge_speed(vy_mps, seen_now, hp: HypothesisParams):
     A standing one in view freezes instead (unless ``seen_standing_surge``): imagined darting out *now*,
     again at every step, it is a threat the ego can never outwait, and the agent would wait forever beside
     any pedestrian that stands at the kerb or in the road."""
-    dart = jnp.where(jnp.abs(vy_mps) > hp.moving_speed_mps, jnp.sign(vy_mps), 1.0) * hp.surge_speed_mps
-    frozen = seen_now & (jnp.abs(vy_mps) <= hp.moving_speed_mps) & (not hp.seen_standing_surge)
+    moving = jnp.abs(vy_mps) > hp.moving_speed_mps
+    dart = jnp.where(moving, jnp.sign(vy_mps), 1.0) * hp.surge_speed_mps
+    frozen = seen_now & ~moving & (not hp.seen_standing_surge)
     return jnp.where(frozen, 0.0, dart)
 
 
