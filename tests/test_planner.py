@@ -93,6 +93,21 @@ def test_each_switch_turns_its_term_off(term):
         np.testing.assert_array_equal(np.asarray(on[other]), np.asarray(off[other]))
 
 
+def test_collision_probability_is_the_same_slab_by_slab_and_whole(monkeypatch):
+    """_collided_by_step does big blocks one step at a time (cache) and small ones whole: same numbers,
+    and the running max makes it "collided by step s" (never decreasing along the horizon)."""
+    k = jax.random.split(jax.random.PRNGKey(0), 3)
+    ego = jax.random.uniform(k[0], (7, 30, 2), minval=-3.0, maxval=3.0)
+    prefs = efe.Preferences()
+    peds = efe.pedestrian_features(jax.random.uniform(k[1], (50, 28, 2), minval=-3.0, maxval=3.0),
+                                   jax.random.uniform(k[2], (50,)) / 50, prefs, ENV)  # fmt: skip
+    whole = efe._collided_by_step(ego, peds, prefs, ENV)
+    monkeypatch.setattr(efe, "_BLOCK_FLOATS", 0)
+    by_slab = efe._collided_by_step(ego, peds, prefs, ENV)
+    np.testing.assert_allclose(np.asarray(by_slab), np.asarray(whole), rtol=1e-5, atol=1e-6)
+    assert whole.shape == (7, 30) and float(whole.max()) > 0 and bool(jnp.all(jnp.diff(whole, axis=0) >= 0))
+
+
 def test_visibility_entropy_peaks_at_one_half():
     p = jnp.linspace(0, 1, 101)
     h = efe.bernoulli_entropy(p)

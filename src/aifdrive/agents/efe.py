@@ -136,11 +136,11 @@ def check_eye_above_occluder(env: EnvParams) -> None:
 
 
 def soft_collision(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: EnvParams):
-    """Predicted o_c in [0, 1] for every (step, candidate, particle): 1 within the collision distance of the
+    """Predicted o_c in [0, 1] for every (candidate, particle): 1 within the collision distance of the
     footprint, ramping to 0 at ``safety_margin_m`` further out (a smooth surrogate the sampler can climb).
-    ego (S, M), ped (S, N) -> (S, M, N)."""
-    dx = jnp.maximum(jnp.abs(ped_x_m[:, None] - ego_x_m[..., None]) - 0.5 * env.ego_length_m, 0.0)
-    dy = jnp.maximum(jnp.abs(ped_y_m[:, None] - ego_y_m[..., None]) - 0.5 * env.ego_width_m, 0.0)
+    ego (..., M), ped (..., N) -> (..., M, N)."""
+    dx = jnp.maximum(jnp.abs(ped_x_m[..., None, :] - ego_x_m[..., None]) - 0.5 * env.ego_length_m, 0.0)
+    dy = jnp.maximum(jnp.abs(ped_y_m[..., None, :] - ego_y_m[..., None]) - 0.5 * env.ego_width_m, 0.0)
     dist = jnp.sqrt(dx * dx + dy * dy)
     return jnp.clip((env.collision_dist_m + prefs.safety_margin_m - dist) / jnp.maximum(prefs.safety_margin_m, 1e-3), 0.0, 1.0)
 
@@ -163,10 +163,7 @@ def pedestrian_probabilities(ego_xy_m, peds: PedFeatures, prefs: Preferences, en
     p_coll = jnp.zeros(ego_xy_m.shape[:2])
     if prefs.use_collision:
         ego = jnp.swapaxes(ego_xy_m[:, strided_steps(horizon, prefs.ped_term_stride)], 0, 1)  # (S_c, M, 2)
-        oc = soft_collision(ego[..., 0], ego[..., 1], peds.coll_x_m, peds.coll_y_m, prefs, env)
-        # a collision ends the episode: predicted o_c at step k is "collided by step k" (running max over k),
-        # so a near pass costs once, however many steps it lasts, and an earlier collision costs more
-        p_coll = full(_running_max(oc) @ peds.weight, prefs.ped_term_stride)
+        p_coll = full(_collided_by_step(ego, peds, prefs, env), prefs.ped_term_stride)
     p_vis = jnp.zeros(ego_xy_m.shape[:2])
     if prefs.use_epistemic:
         ego = jnp.swapaxes(ego_xy_m[:, strided_steps(horizon, prefs.epistemic_stride)], 0, 1)
@@ -174,13 +171,31 @@ def pedestrian_probabilities(ego_xy_m, peds: PedFeatures, prefs: Preferences, en
     return p_coll, p_vis
 
 
-def _running_max(x):
-    """Running max over the leading (step) axis, unrolled: S is small, and on the CPU the S - 1 fused
-    maxima beat both ``associative_scan`` and ``cummax``. (S, ...) -> (S, ...)."""
-    out = [x[0]]
-    for s in range(1, x.shape[0]):
-        out.append(jnp.maximum(out[-1], x[s]))
+def _collided_by_step(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvParams):
+    """sum_n w_n max_{s' <= s} o_c(s', m, n), (S_c, M) from ego (S_c, M, 2).
+
+    A collision ends the episode: predicted o_c at step s is "collided by step s" (running max over
+    steps), so a near pass costs once, however many steps it lasts, and an earlier collision costs more.
+    The maxima are unrolled over the few steps. A large (S_c, M, N) block (8 MB at M = 400, N = 500)
+    goes through memory three times, so there one (M, N) slab is done at a time, in cache (25 % faster);
+    a small block is done whole, which saves the per-slab dispatch."""
+    n_steps, m = ego_xy_m.shape[:2]
+    ex, ey, px, py = ego_xy_m[..., 0], ego_xy_m[..., 1], peds.coll_x_m, peds.coll_y_m
+    if n_steps * m * peds.weight.shape[0] <= _BLOCK_FLOATS:
+        oc = soft_collision(ex, ey, px, py, prefs, env)
+        collided = [oc[0]]
+        for s in range(1, n_steps):
+            collided.append(jnp.maximum(collided[-1], oc[s]))
+        return jnp.stack(collided) @ peds.weight
+    out, collided = [], None
+    for s in range(n_steps):
+        oc = soft_collision(ex[s], ey[s], px[s], py[s], prefs, env)
+        collided = oc if collided is None else jnp.maximum(collided, oc)
+        out.append(collided @ peds.weight)
     return jnp.stack(out)
+
+
+_BLOCK_FLOATS = 800_000  # largest (S_c, M, N) block done whole (3.2 MB of float32): the crossover measured on this project's 2-core AMD EPYC (1 MB L2 per core)
 
 
 def bernoulli_entropy(p):
