@@ -195,7 +195,9 @@ def _collided_by_step(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvP
     return jnp.stack(out)
 
 
-_BLOCK_FLOATS = 800_000  # largest (S_c, M, N) block done whole (3.2 MB of float32): the crossover measured on this project's 2-core AMD EPYC (1 MB L2 per core)
+# largest (S_c, M, N) block done whole (3.2 MB of float32): the crossover measured on this project's
+# 2-core AMD EPYC (1 MB L2 per core)
+_BLOCK_FLOATS = 800_000
 
 
 def bernoulli_entropy(p):
