@@ -35,7 +35,8 @@ def main(argv: list[str]) -> None:
     for mode in MODES:
         env = make_params(mode, **world)
         keys = jnp.stack([jax.random.PRNGKey(episode_seed(0, mode, i)) for i in range(n_episodes)])
-        out = jax.tree.map(np.asarray, jax.jit(lambda k: jax.lax.map(lambda kk: rollout.outcome(kk, agent, env), k))(keys))
+        run = jax.jit(lambda ks: jax.lax.map(lambda k: rollout.outcome(k, agent, env), ks))  # noqa: B023 (used at once)
+        out = jax.tree.map(np.asarray, run(keys))
         for key in pooled:
             pooled[key].append(out[key])
         print(_row(mode, out), flush=True)
