@@ -181,18 +181,15 @@ def _collided_by_step(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvP
     a small block is done whole, which saves the per-slab dispatch."""
     n_steps, m = ego_xy_m.shape[:2]
     ex, ey, px, py = ego_xy_m[..., 0], ego_xy_m[..., 1], peds.coll_x_m, peds.coll_y_m
-    if n_steps * m * peds.weight.shape[0] <= _BLOCK_FLOATS:
-        oc = soft_collision(ex, ey, px, py, prefs, env)
-        collided = [oc[0]]
-        for s in range(1, n_steps):
-            collided.append(jnp.maximum(collided[-1], oc[s]))
-        return jnp.stack(collided) @ peds.weight
-    out, collided = [], None
+    whole = n_steps * m * peds.weight.shape[0] <= _BLOCK_FLOATS
+    block = soft_collision(ex, ey, px, py, prefs, env) if whole else None
+    collided = []
     for s in range(n_steps):
-        oc = soft_collision(ex[s], ey[s], px[s], py[s], prefs, env)
-        collided = oc if collided is None else jnp.maximum(collided, oc)
-        out.append(collided @ peds.weight)
-    return jnp.stack(out)
+        oc = block[s] if whole else soft_collision(ex[s], ey[s], px[s], py[s], prefs, env)
+        collided.append(oc if s == 0 else jnp.maximum(collided[-1], oc))
+    if whole:
+        return jnp.stack(collided) @ peds.weight
+    return jnp.stack([c @ peds.weight for c in collided])
 
 
 # largest (S_c, M, N) block done whole (3.2 MB of float32): the crossover measured on this project's
