@@ -20,7 +20,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from aifdrive.agents import active_inference  # noqa: E402
-from aifdrive.evaluation import rollout  # noqa: E402
+from aifdrive.evaluation import metrics, rollout  # noqa: E402
 from aifdrive.evaluation.experiments import episode_seed, parse_set  # noqa: E402
 from aifdrive.world.params import MODES, make_params  # noqa: E402
 
@@ -30,23 +30,19 @@ def main(argv: list[str]) -> None:
     cut = rest.index("--") if "--" in rest else len(rest)
     world, agent_kw = parse_set(rest[:cut]), parse_set(rest[cut + 1 :])
     agent = active_inference.make(make_params("random", **world), **agent_kw)  # the agent's model: mode unknown
-    pooled = {"collided": [], "timed_out": [], "pass_time_s": []}
-    print("| mode | CR | PT [s] | timeouts |\n|---|---|---|---|")
+    rows = []
     for mode in MODES:
         env = make_params(mode, **world)
         keys = jnp.stack([jax.random.PRNGKey(episode_seed(0, mode, i)) for i in range(n_episodes)])
         run = jax.jit(lambda ks: jax.lax.map(lambda k: rollout.outcome(k, agent, env), ks))  # noqa: B023 (used at once)
         out = jax.tree.map(np.asarray, run(keys))
-        for key in pooled:
-            pooled[key].append(out[key])
-        print(_row(mode, out), flush=True)
-    print(_row("pooled", {k: np.concatenate(v) for k, v in pooled.items()}))
-
-
-def _row(name: str, out: dict) -> str:
-    pt = out["pass_time_s"][~np.isnan(out["pass_time_s"])]
-    pt_text = f"{pt.mean():.2f}" if pt.size else "-"
-    return f"| {name} | {out['collided'].mean():.3f} | {pt_text} | {int(out['timed_out'].sum())} |"
+        rows += [{"mode": mode, **{k: v[i] for k, v in out.items()}} for i in range(n_episodes)]
+    by_mode = metrics.summarize_by_mode(rows, MODES, MODES)
+    print("| mode | CR | PT [s] | timeouts |\n|---|---|---|---|")
+    for name in (*MODES, metrics.POOLED):
+        s = by_mode[name]
+        pt = f"{s['pass_time_s']['mean']:.2f}" if s["pass_time_s"] else "-"
+        print(f"| {name} | {s['collision_rate']['mean']:.3f} | {pt} | {s['n_timed_out']} |")
 
 
 if __name__ == "__main__":
