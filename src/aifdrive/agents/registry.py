@@ -30,12 +30,15 @@ def _ppo_lstm(env, **kw):
     return ppo_lstm.make(env, **kw)
 
 
+# the one list of agents, in the paper's table order (baselines first, ours last)
 AGENTS = {
-    "active_inference": _active_inference,
     "reactive": _reactive,
     "rule_based": _rule_based,
     "ppo_lstm": _ppo_lstm,
+    "active_inference": _active_inference,
 }
+LABELS = {"reactive": "Reactive", "rule_based": "Rule-based", "ppo_lstm": "PPO-LSTM", "active_inference": "Ours"}
+TITLES = {**LABELS, "active_inference": "Ours (active inference)"}  # figure panels
 
 
 def make(name: str, env: EnvParams, **overrides) -> Agent:

@@ -28,6 +28,7 @@ from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
+from aifdrive import io as aio
 from aifdrive.evaluation import executor as executor_lib
 from aifdrive.evaluation import metrics, report, store, trace
 from aifdrive.world.params import MODE_NAMES, MODES, NONE, make_params
@@ -313,8 +314,8 @@ def write_outputs(out_dir: Path, cfg: EvalConfig, rows: Sequence[Mapping], paper
     trace.write_config_json(out_dir / "summary.json", summary)
     title = _title(cfg) + ("" if complete else " (partial)")
     md, tex = report.run_table(summary["by_mode"], cfg.modes, paper, title)
-    trace.atomic_write_text(out_dir / "table.md", f"{md}\nPaper values: {paper_src}.\n")
-    trace.atomic_write_text(out_dir / "table.tex", tex)
+    aio.atomic_write_text(out_dir / "table.md", f"{md}\nPaper values: {paper_src}.\n")
+    aio.atomic_write_text(out_dir / "table.tex", tex)
     return summary
 
 
@@ -352,11 +353,11 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
                 "workers": _n_workers(executor, workers, len(tasks)), "created": prev.get("created", _now()),
                 "wall_s": prev.get("wall_s", 0.0), "episodes_run": prev.get("episodes_run", 0),
                 "batch_compute_s": prev.get("batch_compute_s", 0.0), "batch_episode_slots": prev.get("batch_episode_slots", 0),
-                "compile_s": prev.get("compile_s", []), "git_revisions": sorted({*prev.get("git_revisions", []), str(trace.git_revision())}),
+                "compile_s": prev.get("compile_s", []), "git_revisions": sorted({*prev.get("git_revisions", []), str(aio.git_revision())}),
             },
             "status": "running",
             "paper_reference": paper_src,
-            **trace.run_metadata(),
+            **aio.run_metadata(),
         }  # fmt: skip
         store.write_manifest(out_dir, manifest)
         n_run, ex = 0, executor
@@ -493,8 +494,8 @@ def _mode_order(modes: Sequence[str]) -> list[str]:
 def write_ablation_tables(out_dir: Path, summaries: Mapping[str, Mapping], modes: Sequence[str]) -> str:
     parts = [report.ablation_table(ablation_rows(), summaries, m) for m in _mode_order(modes)]
     md = "\n".join(p[0] for p in parts)
-    trace.atomic_write_text(Path(out_dir) / "ablation.md", md)
-    trace.atomic_write_text(Path(out_dir) / "ablation.tex", "\n".join(p[1] for p in parts))
+    aio.atomic_write_text(Path(out_dir) / "ablation.md", md)
+    aio.atomic_write_text(Path(out_dir) / "ablation.tex", "\n".join(p[1] for p in parts))
     return md
 
 
@@ -521,7 +522,7 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
     top = store.jsonable({"episodes_per_mode": episodes_per_mode, "seed": seed, "agents": list(agents), "extra": dict(extra or {})})
     with store.FolderLock(out_dir):
         stored = store.check_identity(out_dir, top)
-        store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", _now()), **trace.run_metadata()})
+        store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", _now()), **aio.run_metadata()})
     t0 = time.perf_counter()
     ex = executor_lib.make_executor(backend, workers, address)
     try:
@@ -537,10 +538,10 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
         baseline["active_inference"] = abl.summaries[ours]
     runs = {f"baseline/{a}": r for a, r in base_runs.items()} | {f"ablation/{k}": r for k, r in abl.runs.items()}
     text = reproduction_md(baseline, abl.summaries, runs, wall, episodes_per_mode, dict(extra or {}), ex.workers)
-    trace.atomic_write_text(out_dir / "REPRODUCTION.md", text)
+    aio.atomic_write_text(out_dir / "REPRODUCTION.md", text)
     parts = [report.baseline_table(baseline, m) for m in _mode_order(MODES)]
-    trace.atomic_write_text(out_dir / "baseline.md", "\n".join(p[0] for p in parts))
-    trace.atomic_write_text(out_dir / "baseline.tex", "\n".join(p[1] for p in parts))
+    aio.atomic_write_text(out_dir / "baseline.md", "\n".join(p[0] for p in parts))
+    aio.atomic_write_text(out_dir / "baseline.tex", "\n".join(p[1] for p in parts))
     return out_dir / "REPRODUCTION.md"
 
 
@@ -584,7 +585,7 @@ def reproduction_md(baseline: Mapping, ablation: Mapping, runs: Mapping[str, Run
         f"{t['episodes']} episodes ({t['episodes'] / t['wall_s']:.3f} episodes/s)" if t["wall_s"] else f"- wall time {wall_s:.0f} s",
         f"- batch compute {t['compute_s_per_episode']:.2f} s per episode slot; {t['n_compiles']} compilations, {t['compile_s']:.0f} s",
         f"- estimated wall time at 120 episodes per mode with {workers} worker(s) like these: {est / 3600:.1f} h",
-        f"- git revision {trace.git_revision()}",
+        f"- git revision {aio.git_revision()}",
         "",
         "## The paper's orderings",
         "",

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from aifdrive import io as aio
 from aifdrive.evaluation import trace
 from aifdrive.world import scenario
 from aifdrive.world.params import MODE_NAMES, EnvParams, make_params
@@ -120,7 +121,7 @@ def simulate(mode: str, seed: int, out_dir: str | os.PathLike, *, overrides: dic
     trace.write_trace_csv(out / "trace.csv", rows, trace.TRACE_COLUMNS)
     config = {
         "kind": "simulate", "driver": "cruise (action 0)", "mode": MODE_NAMES[params.mode], "seed": seed,
-        "overrides": dict(overrides or {}), "params": params.to_dict(), **trace.run_metadata(),
+        "overrides": dict(overrides or {}), "params": params.to_dict(), **aio.run_metadata(),
     }  # fmt: skip
     trace.write_config_json(out / "config.json", config)
     if gif:

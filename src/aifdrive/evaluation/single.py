@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from aifdrive import io as aio
 from aifdrive.agents.base import Agent
 from aifdrive.evaluation import rollout, trace
 from aifdrive.world import scenario
@@ -127,7 +128,7 @@ def write_episode(rec: EpisodeRecord, env: EnvParams, out_dir: Path, config: dic
     rows = trace_rows(rec, env)
     summary = summarize(rec, env)
     trace.write_trace_csv(out_dir / "trace.csv", rows)
-    trace.write_config_json(out_dir / "config.json", {**config, "summary": summary, **trace.run_metadata()})
+    trace.write_config_json(out_dir / "config.json", {**config, "summary": summary, **aio.run_metadata()})
     cols = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     plots.episode_figure(cols, env, out_dir / "episode.png", title=f"{config.get('agent', '')}: {summary['outcome']}")
     if gif:

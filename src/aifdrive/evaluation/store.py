@@ -25,6 +25,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from aifdrive import io as aio
 from aifdrive.evaluation import trace
 
 COLUMNS = (
@@ -91,7 +92,7 @@ def write_batch(run_dir: Path, rows: Sequence[Mapping]) -> Path:
     """One finished batch (rows of one mode), atomically."""
     modes = {r["mode"] for r in rows}
     assert len(modes) == 1, modes
-    return trace.atomic_write_text(batch_path(run_dir, modes.pop(), [r["episode"] for r in rows]), rows_to_csv(rows))
+    return aio.atomic_write_text(batch_path(run_dir, modes.pop(), [r["episode"] for r in rows]), rows_to_csv(rows))
 
 
 def read_batches(run_dir: Path) -> list[dict]:
@@ -109,7 +110,7 @@ def sort_rows(rows: Iterable[Mapping], modes: Sequence[str]) -> list[dict]:
 
 
 def write_episodes_csv(run_dir: Path, rows: Sequence[Mapping]) -> Path:
-    return trace.atomic_write_text(Path(run_dir) / "episodes.csv", rows_to_csv(rows))
+    return aio.atomic_write_text(Path(run_dir) / "episodes.csv", rows_to_csv(rows))
 
 
 # ---- identity and ownership --------------------------------------------------------------------
@@ -117,7 +118,7 @@ def write_episodes_csv(run_dir: Path, rows: Sequence[Mapping]) -> Path:
 
 def jsonable(obj: Any) -> Any:
     """JSON round trip (tuples become lists, NumPy numbers plain ones): the form configs are compared in."""
-    return json.loads(json.dumps(trace._jsonable(obj)))
+    return json.loads(json.dumps(aio.to_jsonable(obj)))
 
 
 def _flatten(d: Any, prefix: str = "") -> dict:

@@ -10,18 +10,14 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
-import platform
-import subprocess
-import sys
-import warnings
-from importlib import metadata
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
+
+from aifdrive import io as aio
 
 TRACE_COLUMNS = (
     "step", "t_s",
@@ -88,23 +84,6 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
 def write_trace_csv(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], columns: Iterable[str] | None = None) -> Path:
     """Write rows (dicts) as CSV. Columns: ``columns`` if given, else every key in the order first seen;
     a missing value is an empty cell."""
@@ -116,7 +95,7 @@ def write_trace_csv(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], 
     w.writerow(columns)
     for r in rows:
         w.writerow([_fmt(r[c]) if c in r else "" for c in columns])
-    return atomic_write_text(path, buf.getvalue())
+    return aio.atomic_write_text(path, buf.getvalue())
 
 
 def read_trace_csv(path: str | os.PathLike) -> list[dict]:
@@ -125,59 +104,6 @@ def read_trace_csv(path: str | os.PathLike) -> list[dict]:
         return [{k: float(v) if v != "" else math.nan for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def _jsonable(v: Any):
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (np.ndarray, np.generic)) or hasattr(v, "__array__"):
-        a = np.asarray(v)
-        return _jsonable(a.tolist()) if a.ndim else _jsonable(a.item())
-    if isinstance(v, float) and not math.isfinite(v):
-        return str(v)  # JSON has no inf / nan
-    if isinstance(v, Path):
-        return str(v)
-    return v
-
-
 def write_config_json(path: str | os.PathLike, config: Mapping[str, Any]) -> Path:
     """Write a config dict (NumPy / JAX values allowed) as indented JSON, atomically."""
-    return atomic_write_text(path, json.dumps(_jsonable(config), indent=2, sort_keys=False) + "\n")
-
-
-def package_versions() -> dict[str, str | None]:
-    """Versions of Python and the packages a result depends on (None where not installed)."""
-    out: dict[str, str | None] = {"python": platform.python_version()}
-    for name in ("aifdrive", "jax", "jaxlib", "numpy", "gymnasium", "matplotlib", "imageio"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
-
-
-def git_revision(cwd: str | os.PathLike | None = None) -> str | None:
-    """The source tree's commit (with '-dirty' when it has uncommitted changes), or None outside git."""
-    cwd = Path(cwd) if cwd is not None else Path(__file__).resolve().parent
-
-    def git(*args: str) -> str:
-        return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=5, check=True).stdout.strip()
-
-    try:
-        with warnings.catch_warnings():  # git is a fork+exec child: JAX's fork warning does not apply
-            warnings.simplefilter("ignore", RuntimeWarning)
-            rev = git("rev-parse", "HEAD")
-            dirty = git("status", "--porcelain", "--untracked-files=no")
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return f"{rev}-dirty" if dirty else rev
-
-
-def run_metadata() -> dict[str, Any]:
-    """What every config.json records besides its own settings: versions, revision, command line."""
-    return {
-        "versions": package_versions(),
-        "git_revision": git_revision(),
-        "command": [Path(sys.argv[0]).name, *sys.argv[1:]],
-        "platform": platform.platform(),
-    }
+    return aio.write_json(path, config)
