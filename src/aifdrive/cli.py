@@ -279,12 +279,13 @@ def train_ppo(
 ) -> None:
     """Train the PPO-LSTM baseline (sb3-contrib RecurrentPPO, random mode per episode, one torch thread) and
     export its actor for the JAX agent; needs torch and sb3-contrib (the package's "rl" extra)."""
-    from aifdrive.agents import ppo_lstm
-
     try:
-        ppo_lstm.train_ppo(timesteps=timesteps, seed=seed, out=out)
-    except ImportError as err:
-        raise _bad_input(err) from None
+        from aifdrive.training import train as training
+    except ImportError as err:  # torch / sb3-contrib missing
+        hint = f"PPO-LSTM training needs torch and sb3-contrib: pip install -e '.[rl]' ({err})"
+        raise _bad_input(ImportError(hint)) from None
+    path = training.train(timesteps=timesteps, seed=seed, out_dir=out)
+    typer.echo(f"PPO-LSTM written to {path}")
 
 
 if __name__ == "__main__":
