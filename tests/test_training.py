@@ -2,7 +2,6 @@
 run, and eval.json from the evaluation harness."""
 
 import json
-import shutil
 import subprocess
 import sys
 
@@ -171,9 +170,12 @@ def test_export_of_a_fresh_policy_matches_torch(tmp_path):
 def test_training_smoke_writes_model_config_curve_and_eval(tmp_path, backend):
     from aifdrive.training import train
 
+    stale = tmp_path / "eval" / "manifest.json"  # an earlier training's harness run in the same folder
+    stale.parent.mkdir()
+    stale.write_text(json.dumps({"config": {"agent": "ppo_lstm", "seed": 7}}))
     hp = {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1}
     out = train.train(256, seed=0, out_dir=tmp_path, hyperparams=hp, backend=backend, eval_episodes_per_mode=1,
-                      progress_bar=False)  # fmt: skip
+                      eval_workers=0, progress_bar=False)  # fmt: skip
     for name in ("model.zip", "policy.npz", "config.json", "curve.csv", "curve.png", "eval.json", "eval/summary.json"):
         assert (out / name).is_file(), name
     cfg = json.loads((out / "config.json").read_text())

@@ -11,6 +11,7 @@ checkpoint.
 from __future__ import annotations
 
 import csv
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -176,13 +177,16 @@ def train(
     hyperparams: dict | None = None,
     backend: str = "jax",
     eval_episodes_per_mode: int = 100,
+    eval_workers: int | None = None,
     progress_bar: bool = True,
     torch_threads: int = 1,
 ) -> Path:
     """Train RecurrentPPO("MlpLstmPolicy") and write model, policy.npz, curve, eval and config into out_dir.
 
     ``hyperparams`` overrides entries of ``HYPERPARAMS`` (``policy_kwargs`` as a whole);
-    ``eval_episodes_per_mode`` 0 skips eval.json. Returns out_dir.
+    ``eval_episodes_per_mode`` 0 skips eval.json; ``eval_workers``: the harness's worker processes (None:
+    one per core; 0: this process, whose compiled agents are cached by folder name, so a second training
+    into the same folder in the same process would be evaluated with the first policy). Returns out_dir.
     """
     if timesteps < 1:
         raise ValueError(f"timesteps must be at least 1; got {timesteps}")
@@ -205,8 +209,9 @@ def train(
     parity = export.parity_max_abs_diff(model, out, seed=seed)  # the port must reproduce the torch actor
     evaluation = None
     if eval_episodes_per_mode > 0:
-        evaluation = write_eval_json(out, out / "eval", eval_episodes_per_mode, seed + EVAL_SEED_OFFSET, workers=0,
-                                     progress=progress_bar)  # fmt: skip
+        shutil.rmtree(out / "eval", ignore_errors=True)  # an earlier policy's run: the harness would refuse it
+        evaluation = write_eval_json(out, out / "eval", eval_episodes_per_mode, seed + EVAL_SEED_OFFSET,
+                                     workers=eval_workers, progress=progress_bar)  # fmt: skip
     config = {
         "command": f"aifdrive train-ppo --timesteps {timesteps} --seed {seed} --out {out}",
         "argv": sys.argv, "algorithm": "sb3_contrib.RecurrentPPO", "policy": "MlpLstmPolicy",
