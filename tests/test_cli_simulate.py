@@ -39,7 +39,7 @@ def test_simulate_writes_the_three_files(sim_dir):
     assert [int(r["step"]) for r in rows] == list(range(len(rows)))
     assert all(float(r["ego_vx_mps"]) == 10 for r in rows)  # cruise
     last = rows[-1]
-    word = trace.outcome(last["collided"] == "1", last["reached_goal"] == "1")
+    word = trace.outcome_label(last["collided"] == "1", last["reached_goal"] == "1")
     assert word in output and f"t = {float(last['t_s']):.1f} s" in output
     assert sum(r["collided"] == "1" for r in rows) <= 1  # the trace stops at the end of the episode
     import imageio.v3 as iio

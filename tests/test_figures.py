@@ -1,5 +1,5 @@
 """``aifdrive figures``: the figure functions write PNG + PDF with labelled axes (synthetic episodes, no
-JAX), one tiny real batch becomes traces and an animation, and the CLI rejects bad input."""
+JAX), one tiny real batch (``viz.search``) becomes traces and an animation, and the CLI rejects bad input."""
 
 import matplotlib
 
@@ -10,7 +10,10 @@ import pytest  # noqa: E402
 from typer.testing import CliRunner  # noqa: E402
 
 from aifdrive.cli import app  # noqa: E402
+from aifdrive.agents import registry  # noqa: E402
+from aifdrive.evaluation import trace  # noqa: E402
 from aifdrive.viz import figures as F  # noqa: E402
+from aifdrive.viz import search  # noqa: E402
 from aifdrive.world.params import make_params  # noqa: E402
 
 ENV = make_params("random")
@@ -48,38 +51,40 @@ def assert_written(paths, tmp_path, stem):
 
 
 @pytest.fixture
-def labels_seen(monkeypatch):
-    """Axis labels of every figure saved (checked before it is closed)."""
+def saved(monkeypatch):
+    """Axis labels and titles of every figure saved (read before it is closed)."""
     seen = []
     orig = F.save
 
     def spy(fig, stem, dpi=130):
-        seen.append([(ax.get_xlabel(), ax.get_ylabel()) for ax in fig.axes])
+        seen.append({"labels": [(ax.get_xlabel(), ax.get_ylabel()) for ax in fig.axes],
+                     "titles": [ax.get_title() for ax in fig.axes]})  # fmt: skip
         return orig(fig, stem, dpi)
 
     monkeypatch.setattr(F, "save", spy)
     return seen
 
 
-def test_figure_4_writes_png_pdf_with_units(tmp_path, labels_seen):
+def test_figure_4_writes_png_pdf_with_units(tmp_path, saved):
     paths = F.figure_4(synthetic(brake=1.5), synthetic("collided", 40, belief_decay=0.3), tmp_path / "figure_4", "t")
     assert_written(paths, tmp_path, "figure_4")
-    (xb, yb), (xv, yv) = labels_seen[0]
+    (xb, yb), (xv, yv) = saved[0]["labels"]
     assert xb == xv == "time [s]" and "B_t(z_p)" in yb and yv == "speed [m/s]"
 
 
-@pytest.mark.parametrize("fn, values", [(F.figure_5, F.RHO_VALUES), (F.figure_6, F.B0_VALUES)])
-def test_sweep_figures(tmp_path, labels_seen, fn, values):
+@pytest.mark.parametrize("fn, values", [(F.figure_5, search.RHO_VALUES), (F.figure_6, search.B0_VALUES)])
+def test_sweep_figures(tmp_path, saved, fn, values):
     trs = [synthetic("collided", 40)] + [synthetic(brake=b, dy=1.0 + b) for b in (0.5, 1.0, 2.0)]
     assert_written(fn(trs, values, ENV, tmp_path / "fig", "title"), tmp_path, "fig")
-    (xt, yt), (xv, yv) = labels_seen[0]
+    (xt, yt), (xv, yv) = saved[0]["labels"]
     assert (xt, yt) == ("x position [m]", "y position [m]") and (xv, yv) == ("time [s]", "speed [m/s]")
 
 
-def test_figure_7_and_1(tmp_path, labels_seen):
-    grid = {name: [synthetic(), synthetic("collided", 40)] for name in F.FIG7_AGENTS}
+def test_figure_7_and_1(tmp_path, saved):
+    grid = {name: [synthetic(), synthetic("collided", 40)] for name in registry.AGENTS}
     assert_written(F.figure_7(grid, ["early", "late"], ENV, tmp_path / "figure_7"), tmp_path, "figure_7")
-    assert len([a for a in labels_seen[0] if a[1] or a[0]]) >= 2
+    assert len([a for a in saved[0]["labels"] if a[1] or a[0]]) >= 2
+    assert saved[0]["titles"] == [registry.TITLES[name] for name in registry.AGENTS]  # one panel per agent, paper order
     assert_written(F.figure_1(synthetic("collided", 40), synthetic(brake=2.0), ENV, tmp_path / "figure_1"), tmp_path, "figure_1")
     assert plt.get_fignums() == []  # every figure is closed
 
@@ -87,8 +92,8 @@ def test_figure_7_and_1(tmp_path, labels_seen):
 @pytest.fixture(scope="module")
 def tiny_traces():
     """Two tiny active-inference episodes (M = N = 8, 12 steps) in one batch."""
-    runs = [F.Run("active_inference", s, "sudden_appearance", dict(n_particles=8, n_policies=8, n_elites=2)) for s in (0, 1)]
-    return F.run_many(runs, max_steps=12, batch_size=2)
+    runs = [search.Run("active_inference", s, "sudden_appearance", dict(n_particles=8, n_policies=8, n_elites=2)) for s in (0, 1)]
+    return search.run_many(runs, max_steps=12, batch_size=2)
 
 
 def test_run_many_gives_traces_cut_at_the_episode_end(tiny_traces):
@@ -99,7 +104,10 @@ def test_run_many_gives_traces_cut_at_the_episode_end(tiny_traces):
         assert tr["presence_belief"].shape == (n,) and 0 <= tr["presence_belief"].min() <= tr["presence_belief"].max() <= 1
         assert tr["infos"]["particles_xy"].shape == (n, 8, 2)
         assert tr["outcome"] in ("collided", "passed", "timed out") and tr["mode"] == "sudden_appearance"
-        assert set(F.summary(tr)) >= {"outcome", "belief_start", "min_speed_mps"}
+        assert set(search.quote(tr)) >= {"outcome", "belief_start", "min_speed_mps"}
+        # the outcome and closest approach (rollout.metrics) agree with the trace's own columns
+        assert tr["outcome"] == trace.outcome_label(bool(tr["collided"][-1]), bool(tr["reached_goal"][-1]))
+        assert tr["min_distance_m"] == pytest.approx(float(np.min(tr["distance_m"])), abs=1e-6)
     assert not np.allclose(tiny_traces[0]["ped_x_m"][0], tiny_traces[1]["ped_x_m"][0])  # two seeds, two pedestrians
 
 

@@ -1,6 +1,5 @@
-"""The top-down picture: shape and dtype, overlays, the shadow agrees with f_v, animations are written."""
-
-import time
+"""The top-down picture: shape and dtype, the shadow agrees with f_v, a caller's artists are drawn in the
+blit, animations are written."""
 
 import imageio.v3 as iio
 import jax
@@ -51,33 +50,24 @@ def test_hidden_pedestrian_is_ghosted_visible_one_is_solid(scene):
     assert (a != b).any()
 
 
-def test_overlays_draw_and_bad_keys_are_refused(scene):
+def test_a_callers_artists_are_drawn_in_the_blit_and_do_not_stick(scene):
     p, states = scene
-    rng = np.random.default_rng(0)
-    plain = render.render_frame(states[10], p)
-    extras = {"particles_xy": rng.normal([12, -4], 1.0, (100, 2)), "particles_w": rng.uniform(size=100),
-              "particles_visible": rng.uniform(size=100) > 0.5, "plan_xy": np.c_[np.linspace(-15, 10, 40), np.zeros(40)],
-              "belief": 0.8, "caption": "active inference"}  # fmt: skip
-    busy = render.render_frame(states[10], p, extras=extras)
-    assert (busy != plain).any(axis=-1).mean() > 0.01
-    same = render.render_frame(states[10], p, extras=render.Extras(**extras))
-    np.testing.assert_array_equal(busy, same)
-    logw = render.render_frame(states[10], p, extras={**extras, "particles_w": np.log(extras["particles_w"]), "log_weights": True})
-    np.testing.assert_array_equal(busy, logw)
-    # the overlay does not stick to the next frame
-    np.testing.assert_array_equal(render.render_frame(states[10], p), plain)
-    with pytest.raises(ValueError, match="unknown render extras"):
-        render.render_frame(states[10], p, extras={"particle_xy": np.zeros((3, 2))})
-
-
-def test_rendering_is_fast_enough_for_an_animation(scene):
-    p, states = scene
-    render.render_frame(states[0], p)
-    t0 = time.perf_counter()
-    for s in states[:20]:
-        render.render_frame(s, p, extras={"belief": 0.5, "plan_xy": np.zeros((40, 2))})
-    per_frame = (time.perf_counter() - t0) / 20
-    assert per_frame < 0.1, per_frame  # ~15-25 ms on one idle core; generous for a busy machine
+    c = render.canvas(p)
+    assert render.canvas(p) is c  # one canvas per geometry
+    plain = c.draw(states[10], p)
+    np.testing.assert_array_equal(plain, render.render_frame(states[10], p))
+    (line,) = c.ax.plot([-20.0, 30.0], [-1.0, 4.0], color="magenta", lw=3)
+    label = c.fig.text(0.9, 1 - 0.5 * render.HEADER_PX / c.height_px, "header", va="center")  # mid-header
+    for a in (line, label):
+        a.set_animated(True)  # never part of the background
+    try:
+        drawn = c.draw(states[10], p, note="a note", under_ego=[line], header=[label])
+        assert (drawn != plain).any(axis=-1).mean() > 0.005
+        assert (drawn[: render.HEADER_PX] != plain[: render.HEADER_PX]).any()  # the header strip changed too
+        np.testing.assert_array_equal(c.draw(states[10], p), plain)  # the next plain frame is plain again
+    finally:
+        line.remove()
+        label.remove()
 
 
 def test_shadow_polygon_agrees_with_visibility():

@@ -93,6 +93,7 @@ def run(
     from aifdrive.agents import active_inference
     from aifdrive.evaluation import simulate as sim
     from aifdrive.evaluation import single
+    from aifdrive.viz import episode
 
     try:  # every input is checked before anything runs
         overrides = parse_overrides(param)
@@ -103,7 +104,8 @@ def run(
         raise _bad_input(err) from None
     rec = single.run_episode(agent, env, seed)
     config = {"agent": agent.name, "mode": mode.value, "seed": seed, "agent_params": agent.params.to_dict()}
-    s = single.write_episode(rec, env, out, config, gif=gif)
+    s = single.write_episode(rec, env, out, config)
+    episode.write_pictures(rec, env, out, title=f"{agent.name}: {s['outcome']}", gif=gif)
     pt = f"pass time {s['pass_time_s']:.1f} s" if s["passed"] else "no pass"
     typer.echo(
         f"{mode.value} ({s['ped_mode']}) seed {seed}: {s['outcome']}, {pt}, min distance {s['min_distance_m']:.2f} m, "
@@ -254,7 +256,7 @@ def figures(
     import time
 
     from aifdrive.evaluation import simulate as sim
-    from aifdrive.viz import figures as figs
+    from aifdrive.viz import search as seed_search
 
     try:  # every input is checked before anything runs
         sim.validate_seed(seed)
@@ -264,7 +266,7 @@ def figures(
     except ValueError as err:
         raise _bad_input(err) from None
     t0 = time.perf_counter()
-    rec = figs.make_all(out, seed, n_search=search, animate=animate, progress=lambda m: typer.echo(m, err=True))
+    rec = seed_search.make_all(out, seed, n_search=search, animate=animate, progress=lambda m: typer.echo(m, err=True))
     for n in (1, 4, 5, 6):
         f = rec[f"figure_{n}"]
         typer.echo(f"figure {n}: seed {f['seed']}" + ("" if f.get("decisive", True) else " (not decisive; see figures.json)"))

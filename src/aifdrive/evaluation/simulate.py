@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from aifdrive import io as aio
-from aifdrive.evaluation import trace
+from aifdrive.evaluation import rollout, trace
 from aifdrive.world import scenario
 from aifdrive.world.params import MODE_NAMES, EnvParams, make_params
 
@@ -79,7 +79,7 @@ class SimulationResult:
     mode: str  # as asked (may be "random")
     ped_mode: str  # the pedestrian drawn ("none" when there is none)
     seed: int
-    outcome: str  # collided / passed / timed out
+    outcome: str  # trace.outcome_label: collided / passed / timed out
     t_end_s: float
     min_distance_m: float
     n_rows: int
@@ -129,10 +129,12 @@ def simulate(mode: str, seed: int, out_dir: str | os.PathLike, *, overrides: dic
 
         frames = render.render_frames(states, params, n)
         render.write_animation(out / "episode.gif", frames, fps=1.0 / params.dt_s)
+    alive = np.arange(len(np.asarray(states.step))) < n
+    m = rollout.metrics(rollout.Episode(state=states, obs=None, action_mps2=None, alive=alive, info={}), params)
     last = rows[-1]
     return SimulationResult(
         out_dir=out, mode=MODE_NAMES[params.mode], seed=seed,
         ped_mode=MODE_NAMES[int(last["ped_mode"])] if last["ped_exists"] else "none",
-        outcome=trace.outcome(bool(last["collided"]), bool(last["reached_goal"])), t_end_s=float(last["t_s"]),
-        min_distance_m=float(min(r["distance_m"] for r in rows)), n_rows=n,
+        outcome=trace.outcome_label(bool(m["collided"]), bool(m["passed"])), t_end_s=float(last["t_s"]),
+        min_distance_m=float(m["min_distance_m"]), n_rows=n,
     )  # fmt: skip

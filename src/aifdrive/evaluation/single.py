@@ -1,7 +1,9 @@
-"""One episode of an agent, step by step in Python (so each step's planning time is measured), written
-to disk as the world's trace format plus the agent's columns, a config, a summary PNG and a GIF.
+"""One episode of an agent, step by step in Python (so each step's planning time is measured), and its
+record on disk: the world's trace format plus the agent's columns, and a config with the episode's
+numbers.
 
-This backs ``aifdrive run``. Batches of episodes for tables use ``rollout.episode`` (one ``lax.scan``).
+This backs ``aifdrive run`` (whose pictures ``aifdrive.viz.episode`` draws). Batches of episodes for
+tables use ``rollout.episode`` (one ``lax.scan``).
 """
 
 from __future__ import annotations
@@ -11,7 +13,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from aifdrive import io as aio
@@ -23,10 +24,12 @@ from aifdrive.world.params import MODE_NAMES, EnvParams
 
 @dataclass
 class EpisodeRecord:
-    states: scenario.EnvState  # stacked (S+1, ...), the initial state first
-    actions_mps2: np.ndarray  # (S+1, 2), the action taken in each state (0 in the last)
-    infos: dict  # stacked agent info (S+1, ...) (the last repeats the one before)
-    plan_ms: np.ndarray  # (S+1,) wall time of each act() call (0 in the last state)
+    """``episode``: stacked (S+1, ...), the initial state first, every step alive; its info's last row
+    repeats the one before (the final state is not acted on). ``plan_ms``: (S+1,) wall time of each
+    act() call (0 in the last state)."""
+
+    episode: rollout.Episode
+    plan_ms: np.ndarray
     compile_s: float
 
 
@@ -36,7 +39,7 @@ def run_episode(agent: Agent, env: EnvParams, seed: int) -> EpisodeRecord:
     act = jax.jit(agent.act)
     step = jax.jit(scenario.step)
     a_state = agent.init(k_init, agent.params)
-    states, actions, infos, plan_ms = [s], [], [], []
+    states, observations, actions, infos, plan_ms = [s], [obs], [], [], []
     t0 = time.perf_counter()
     jax.block_until_ready(act(k_loop, a_state, obs, agent.params))  # compile once, outside the timings
     compile_s = time.perf_counter() - t0
@@ -47,90 +50,63 @@ def run_episode(agent: Agent, env: EnvParams, seed: int) -> EpisodeRecord:
         plan_ms.append((time.perf_counter() - t0) * 1e3)
         obs, s, _, term, trunc, _ = step(k_step, s, action, env)
         states.append(s)
+        observations.append(obs)
         actions.append(np.asarray(action))
         infos.append(info)
         if bool(term) or bool(trunc):
             break
     stack = lambda xs: jax.tree.map(lambda *v: np.stack([np.asarray(x) for x in v]), *xs)
-    return EpisodeRecord(
-        states=stack(states),
-        actions_mps2=np.concatenate([np.stack(actions), np.zeros((1, 2))]),
-        infos=stack(infos + infos[-1:]),
-        plan_ms=np.asarray(plan_ms + [0.0]),
-        compile_s=compile_s,
+    episode = rollout.Episode(
+        state=stack(states),
+        obs=stack(observations),
+        action_mps2=np.concatenate([np.stack(actions), np.zeros((1, 2))]),
+        alive=np.ones(len(states), bool),
+        info=stack(infos + infos[-1:]),
     )
+    return EpisodeRecord(episode=episode, plan_ms=np.asarray(plan_ms + [0.0]), compile_s=compile_s)
 
 
-def summarize(rec: EpisodeRecord, env: EnvParams) -> dict:
-    """Outcome, pass time, minimum distance and TTC, mean planning time of one episode."""
-    s = rec.states
-    dist = np.asarray(jax.vmap(scenario.ped_distance_m, in_axes=(0, 0, None))(s.ego_xy_m, s.ped, env))
-    ttc = np.asarray(jax.vmap(scenario.ttc_s, in_axes=(0, None))(s, env))
-    collided, passed = bool(s.collided[-1]), bool(s.reached_goal[-1])
-    n_steps = len(rec.plan_ms) - 1
+def episode_summary(rec: EpisodeRecord, env: EnvParams) -> dict:
+    """``rollout.metrics`` of the episode (pass_time_s None unless it passed) with its outcome label, the
+    pedestrian's mode and the planning times, as JSON values."""
+    m = {k: np.asarray(v).item() for k, v in rollout.metrics(rec.episode, env).items()}
+    s = rec.episode.state
     ped = int(s.ped.mode[0]) if bool(s.ped.exists[0]) else MODE_NAMES.index("none")
     return {
-        "outcome": trace.outcome(collided, passed),
-        "collided": collided,
-        "passed": passed,
-        "pass_time_s": n_steps * float(env.dt_s) if passed else None,
-        "min_distance_m": float(dist.min()),
-        "min_ttc_s": float(ttc.min()),
+        "outcome": trace.outcome_label(m["collided"], m["passed"]),
+        "collided": m["collided"],
+        "passed": m["passed"],
+        "pass_time_s": m["pass_time_s"] if m["passed"] else None,
+        "min_distance_m": m["min_distance_m"],
+        "min_ttc_s": m["min_ttc_s"],
         "mean_plan_ms": float(np.mean(rec.plan_ms[:-1])),
         "compile_s": rec.compile_s,
         "ped_mode": MODE_NAMES[ped],
-        "n_steps": n_steps,
+        "n_steps": m["n_steps"],
     }
 
 
 def trace_rows(rec: EpisodeRecord, env: EnvParams) -> list[dict]:
     """World trace rows plus presence_belief, action_lon_mps2, action_lat_mps2, plan_ms."""
-    rows = trace.state_rows(rec.states, env)
-    belief = np.asarray(rec.infos.get("presence_belief", np.full(len(rows), np.nan)))
+    ep = rec.episode
+    rows = trace.state_rows(ep.state, env)
+    belief = np.asarray(ep.info.get("presence_belief", np.full(len(rows), np.nan)))
     for i, r in enumerate(rows):
         r.update(
             presence_belief=float(belief[i]),
-            action_lon_mps2=float(rec.actions_mps2[i, 0]),
-            action_lat_mps2=float(rec.actions_mps2[i, 1]),
+            action_lon_mps2=float(ep.action_mps2[i, 0]),
+            action_lat_mps2=float(ep.action_mps2[i, 1]),
             plan_ms=float(rec.plan_ms[i]),
         )
     return rows
 
 
-def frames(rec: EpisodeRecord, env: EnvParams) -> list[np.ndarray]:
-    """Animation frames with the particles (coloured by weight, hidden vs visible), plan and B_t gauge."""
-    from aifdrive.world import render
-
-    infos = rec.infos
-    out = []
-    for i in range(len(rec.plan_ms)):
-        s = render.index_states(rec.states, i)
-        extras = None
-        if "particles_xy" in infos:
-            pxy = jnp.asarray(infos["particles_xy"][i])
-            vis = np.asarray(scenario.visible(jnp.asarray(s.ego_xy_m), pxy, env)) & (np.asarray(infos["particles_z"][i]) > 0)
-            extras = render.Extras(
-                particles_xy=np.asarray(pxy), particles_w=np.asarray(infos["particles_weight"][i]) * np.asarray(infos["particles_z"][i]),
-                particles_visible=vis, plan_xy=np.asarray(infos["planned_xy"][i]),
-                belief=float(infos["presence_belief"][i]),
-            )  # fmt: skip
-        out.append(render.render_frame(s, env, extras=extras))
-    return out
-
-
-def write_episode(rec: EpisodeRecord, env: EnvParams, out_dir: Path, config: dict, *, gif: bool = True) -> dict:
-    """trace.csv, config.json, episode.png (and episode.gif) into ``out_dir``; returns the summary."""
-    from aifdrive.viz import plots
-    from aifdrive.world import render
-
+def write_episode(rec: EpisodeRecord, env: EnvParams, out_dir: Path, config: dict) -> dict:
+    """trace.csv and config.json (``config`` with the summary and the run's metadata) into ``out_dir``;
+    returns the summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = trace_rows(rec, env)
-    summary = summarize(rec, env)
-    trace.write_trace_csv(out_dir / "trace.csv", rows)
+    summary = episode_summary(rec, env)
+    trace.write_trace_csv(out_dir / "trace.csv", trace_rows(rec, env))
     trace.write_config_json(out_dir / "config.json", {**config, "summary": summary, **aio.run_metadata()})
-    cols = {k: np.array([r[k] for r in rows]) for k in rows[0]}
-    plots.episode_figure(cols, env, out_dir / "episode.png", title=f"{config.get('agent', '')}: {summary['outcome']}")
-    if gif:
-        render.write_animation(out_dir / "episode.gif", frames(rec, env))
     return summary

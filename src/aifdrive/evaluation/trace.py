@@ -61,8 +61,8 @@ def episode_length(states, max_steps: int) -> int:
     return last + 1
 
 
-def outcome(collided: bool, reached_goal: bool) -> str:
-    """'collided', 'passed' or 'timed out'."""
+def outcome_label(collided: bool, reached_goal: bool) -> str:
+    """The word for how an episode ended: 'collided', 'passed' or 'timed out'."""
     return "collided" if collided else ("passed" if reached_goal else "timed out")
 
 

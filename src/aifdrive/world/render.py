@@ -1,59 +1,28 @@
 """Top-down picture of one scene: road, truck, the truck's shadow from the driver's eye, ego, pedestrian.
 
-``render_frame(state, params, extras=None) -> uint8 (H, W, 3)``. Drawing uses one matplotlib Agg figure
-per road geometry, built once and reused: each call only moves the artists, so a frame costs ~10 ms and
-an episode GIF can be drawn step by step. No pyplot, so the global backend is never touched.
-
-``extras`` (an ``Extras`` or a dict with the same keys) overlays what makes an agent intelligible:
-belief particles (positions, weights, predicted visibility), a planned ego trajectory and the presence
-belief B_t(z_p). ``write_animation`` writes frames to a GIF, or to an MP4 when imageio-ffmpeg is installed.
+``render_frame(state, params) -> uint8 (H, W, 3)``. Drawing uses one matplotlib Agg figure per road
+geometry (``canvas(params)``), built once and reused: each call only moves the artists, so an episode
+GIF can be drawn step by step. No pyplot, so the global backend is never touched. ``Canvas.draw`` also
+draws artists a caller made on its axes or header (``aifdrive.viz.animation`` draws an agent's belief
+and plan that way), so the world never learns what an agent is. ``write_animation`` writes frames to a
+GIF, or to an MP4 when imageio-ffmpeg is installed.
 """
 
 from __future__ import annotations
 
 import os
 import warnings
-from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 
 # picture width; the height follows from the window of the road shown, at equal scale in x and y
 WIDTH_PX, DPI = 960, 100
-HEADER_PX = 40  # strip above the map for the caption and the belief gauge
+HEADER_PX = 40  # strip above the map for the caption (and any header a caller draws)
 
 _ROAD, _VERGE, _MARK = "#5a5d63", "#c9c3a6", "#f4f4f4"
 _TRUCK, _SHADOW, _EGO, _PED = "#8c5a2b", "#20232a", "#2f6fdf", "#e0312f"
-_P_SEEN, _P_HIDDEN, _PLAN = "#ff9f1c", "#a45de2", "#1ce0d0"
-
-
-@dataclass(frozen=True)
-class Extras:
-    """Optional overlays. Shapes: particles_xy (N, 2) [m]; particles_w (N,) weights (any positive scale,
-    or log-weights with ``log_weights=True``); particles_visible (N,) bool, the particle's predicted
-    visibility (drawn in two colours); plan_xy (T, 2) [m] planned ego centre positions; belief: B_t(z_p)
-    in [0, 1]; caption: a line of text appended to the header."""
-
-    particles_xy: Any = None
-    particles_w: Any = None
-    particles_visible: Any = None
-    log_weights: bool = False
-    plan_xy: Any = None
-    belief: Any = None
-    caption: str | None = None
-
-    @classmethod
-    def coerce(cls, extras: "Extras | Mapping | None") -> "Extras":
-        if extras is None:
-            return cls()
-        if isinstance(extras, cls):
-            return extras
-        names = {f.name for f in fields(cls)}
-        unknown = set(extras) - names
-        if unknown:
-            raise ValueError(f"unknown render extras {sorted(unknown)}; allowed: {sorted(names)}")
-        return cls(**dict(extras))
 
 
 def view_x_m(params) -> tuple[float, float]:
@@ -108,8 +77,11 @@ def _geometry_key(params) -> tuple:
     return tuple(float(getattr(params, n)) for n in names)
 
 
-class _Canvas:
-    """A figure with every artist made once; ``draw`` moves them and returns the pixels."""
+class Canvas:
+    """A figure with every artist made once; ``draw`` moves them and returns the pixels.
+
+    ``ax`` (the map, in metres) and ``fig`` (figure coordinates; the header strip is the top
+    ``HEADER_PX`` of ``height_px``) are where a caller adds its own artists for ``draw``."""
 
     def __init__(self, params):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -118,6 +90,7 @@ class _Canvas:
 
         p = params
         height_px, width_px = frame_size(p)
+        self.height_px = height_px
         self.fig = Figure(figsize=(width_px / DPI, height_px / DPI), dpi=DPI)
         self.canvas = FigureCanvasAgg(self.fig)
         self.fig.patch.set_facecolor("white")
@@ -146,35 +119,28 @@ class _Canvas:
                                    ha="center", va="center", zorder=5)  # fmt: skip
         # dynamic artists are "animated": the full draw skips them, so the static scene is drawn once and
         # each frame only restores it and draws these on top (blitting; ~3x faster than a full redraw)
-        (self.plan,) = ax.plot([], [], color=_PLAN, lw=1.8, marker="o", ms=2.0, zorder=6)
-        self.particles = ax.scatter([], [], s=[], zorder=7, linewidths=0)
         self.ego = Polygon(np.zeros((4, 2)), closed=True, fc=_EGO, ec="#0d2f6e", lw=1.2, zorder=8)
         ax.add_patch(self.ego)
         (self.eye,) = ax.plot([], [], "o", color="white", ms=2.5, zorder=9)
         (self.ped,) = ax.plot([], [], "o", ms=7, mfc=_PED, mec="#7a0d0c", zorder=10)
         (self.crash,) = ax.plot([], [], "x", color="yellow", ms=14, mew=3, zorder=11)
         self.ax = ax
-        # header: caption on the left, belief gauge (figure coordinates) on the right
-        fig, tf = self.fig, self.fig.transFigure
-        y_mid, g_h = 1 - 0.5 * HEADER_PX / height_px, 0.55 * HEADER_PX / height_px
-        self.caption = fig.text(0.008, y_mid, "", fontsize=9, va="center", family="monospace")
-        g_x, g_w = 0.80, 0.19
-        self.gauge_bar = Rectangle((g_x, y_mid - g_h / 2), 0.0, g_h, transform=tf, color=_P_HIDDEN, lw=0)
-        self.gauge_frame = Rectangle((g_x, y_mid - g_h / 2), g_w, g_h, transform=tf, fc="none", ec="black", lw=0.8)
-        self.gauge_text = fig.text(g_x + g_w / 2, y_mid, "", ha="center", va="center", fontsize=8)
-        self._gauge_w = g_w
-        self.fig_artists = [self.caption, self.gauge_bar, self.gauge_frame, self.gauge_text]
-        for a in (self.gauge_bar, self.gauge_frame):
-            fig.add_artist(a)
-        # in drawing order: the truck goes over its own shadow
-        self.ax_artists = [self.shadow, self.truck, self.truck_label, self.plan, self.particles, self.ego, self.eye, self.ped, self.crash]
-        for a in self.ax_artists + self.fig_artists:
+        y_mid = 1 - 0.5 * HEADER_PX / height_px
+        self.caption = self.fig.text(0.008, y_mid, "", fontsize=9, va="center", family="monospace")
+        # in drawing order: the truck goes over its own shadow; a caller's map artists go under the ego
+        self.under = [self.shadow, self.truck, self.truck_label]
+        self.over = [self.ego, self.eye, self.ped, self.crash]
+        for a in self.under + self.over + [self.caption]:
             a.set_animated(True)
         self.canvas.draw()
-        self.background = self.canvas.copy_from_bbox(fig.bbox)
+        self.background = self.canvas.copy_from_bbox(self.fig.bbox)
 
-    def draw(self, s: dict, params, extras: Extras, caption: str) -> np.ndarray:
-        p = params
+    def draw(self, state, params, *, note: str | None = None, under_ego: Sequence = (),
+             header: Sequence = ()) -> np.ndarray:  # fmt: skip
+        """The picture of ``state`` (one unbatched ``EnvState``), uint8 (H, W, 3). ``note``: a line under
+        the caption; ``under_ego``: animated artists of ``ax``, drawn over the truck and under the ego;
+        ``header``: animated artists of ``fig``, drawn after the caption."""
+        s, p = _scene(state), params
         eye = s["ego_xy"] + np.array([float(p.eye_offset_x_m), float(p.eye_offset_y_m)])
         poly = shadow_polygon(eye, (p.occ_cx_m, p.occ_cy_m), (p.occ_length_m, p.occ_width_m))
         self.shadow.set_visible(poly is not None)
@@ -193,57 +159,26 @@ class _Canvas:
         else:
             self.ped.set_visible(False)
         self.crash.set_data(*([[s["ped_xy"][0]], [s["ped_xy"][1]]] if s["collided"] else [[], []]))
-        self._draw_extras(extras)
-        self.caption.set_text(caption if extras.caption is None else f"{caption}\n{extras.caption}")
+        caption = _caption(s, p)
+        self.caption.set_text(caption if note is None else f"{caption}\n{note}")
         self.canvas.restore_region(self.background)
-        for a in self.ax_artists:
+        for a in (*self.under, *under_ego, *self.over):
             self.ax.draw_artist(a)
-        for a in self.fig_artists:
+        for a in (self.caption, *header):
             self.fig.draw_artist(a)
         return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
 
-    def _draw_extras(self, e: Extras) -> None:
-        if e.plan_xy is not None and np.size(e.plan_xy):
-            plan = np.asarray(e.plan_xy, float).reshape(-1, 2)
-            self.plan.set_data(plan[:, 0], plan[:, 1])
-        else:
-            self.plan.set_data([], [])
-        if e.particles_xy is not None and np.size(e.particles_xy):
-            xy = np.asarray(e.particles_xy, float).reshape(-1, 2)
-            w = np.ones(len(xy)) if e.particles_w is None else np.asarray(e.particles_w, float).reshape(-1)
-            if e.log_weights:
-                w = np.exp(w - np.max(w))
-            w = np.where(np.isfinite(w), np.maximum(w, 0.0), 0.0)
-            vis = np.zeros(len(xy), bool) if e.particles_visible is None else np.asarray(e.particles_visible, bool).reshape(-1)
-            self.particles.set_offsets(xy)
-            self.particles.set_sizes(3.0 + 45.0 * w / max(w.max(), 1e-12))
-            self.particles.set_facecolors(np.where(vis[:, None], _rgba(_P_SEEN, 0.8), _rgba(_P_HIDDEN, 0.8)))
-        else:
-            self.particles.set_offsets(np.zeros((0, 2)))
-            self.particles.set_sizes([])
-        for a in (self.gauge_frame, self.gauge_bar, self.gauge_text):
-            a.set_visible(e.belief is not None)
-        if e.belief is not None:
-            b = float(np.clip(np.asarray(e.belief, float), 0.0, 1.0))
-            self.gauge_bar.set_width(b * self._gauge_w)
-            self.gauge_text.set_text(f"B(z_p) = {b:.2f}")
+
+_CANVASES: dict[tuple, Canvas] = {}
 
 
-def _rgba(color: str, alpha: float) -> np.ndarray:
-    from matplotlib.colors import to_rgba
-
-    return np.array(to_rgba(color, alpha))
-
-
-_CANVASES: dict[tuple, _Canvas] = {}
-
-
-def _canvas(params) -> _Canvas:
+def canvas(params) -> Canvas:
+    """The canvas of this road geometry (made on first use; the last four geometries are kept)."""
     key = _geometry_key(params)
     if key not in _CANVASES:
         if len(_CANVASES) >= 4:  # a sweep over geometries should not pile up figures
             _CANVASES.pop(next(iter(_CANVASES)))
-        _CANVASES[key] = _Canvas(params)
+        _CANVASES[key] = Canvas(params)
     return _CANVASES[key]
 
 
@@ -272,10 +207,9 @@ def _caption(s: dict, params) -> str:
     return f"{t}v={np.hypot(*s['ego_v']):5.2f} m/s  mode={mode}  pedestrian={ped}{status}"
 
 
-def render_frame(state, params, *, extras: Extras | Mapping | None = None) -> np.ndarray:
+def render_frame(state, params) -> np.ndarray:
     """One top-down picture of ``state`` (a single, unbatched ``EnvState``). Returns uint8 (H, W, 3)."""
-    s = _scene(state)
-    return _canvas(params).draw(s, params, Extras.coerce(extras), _caption(s, params))
+    return canvas(params).draw(state, params)
 
 
 def index_states(states, i: int):
@@ -285,14 +219,13 @@ def index_states(states, i: int):
     return jax.tree.map(lambda a: np.asarray(a)[i], states)
 
 
-def render_frames(states, params, n_frames: int | None = None, extras: Sequence | None = None) -> list[np.ndarray]:
-    """Frames of a stacked (time-major) ``EnvState``: the first ``n_frames`` steps (all when None);
-    ``extras``, when given, is one overlay per frame."""
+def render_frames(states, params, n_frames: int | None = None) -> list[np.ndarray]:
+    """Frames of a stacked (time-major) ``EnvState``: the first ``n_frames`` steps (all when None)."""
     import jax
 
     host = jax.tree.map(np.asarray, states)
     n = len(host.step) if n_frames is None else n_frames
-    return [render_frame(index_states(host, i), params, extras=None if extras is None else extras[i]) for i in range(n)]
+    return [render_frame(index_states(host, i), params) for i in range(n)]
 
 
 def has_mp4_support() -> bool:
