@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 
 from aifdrive.agents import active_inference  # noqa: E402
 from aifdrive.evaluation import metrics, rollout  # noqa: E402
-from aifdrive.evaluation.experiments import episode_seed, parse_set  # noqa: E402
+from aifdrive.evaluation.spec import episode_seed, parse_set  # noqa: E402
 from aifdrive.world.params import MODES, make_params  # noqa: E402
 
 

@@ -7,8 +7,9 @@ import os
 import numpy as np
 import pytest
 
-from aifdrive.evaluation import experiments as ex
-from aifdrive.evaluation import metrics, report, store
+from aifdrive.agents import registry
+from aifdrive.evaluation import batch, metrics, report, spec, store, sweeps
+from aifdrive.world.params import MODES
 
 
 def ep(mode="hesitant", collided=False, passed=True, pt=8.0, md=3.0, ttc=1.5, episode=0):
@@ -76,42 +77,42 @@ def test_standard_error_matches_the_papers_rounding():
 
 
 def test_episode_seeds_are_deterministic_and_distinct():
-    seeds = {ex.episode_seed(7, m, i) for m in ("hesitant", "sudden_stop") for i in range(200)}
+    seeds = {spec.episode_seed(7, m, i) for m in ("hesitant", "sudden_stop") for i in range(200)}
     assert len(seeds) == 400 and all(0 <= s < 2**31 for s in seeds)
-    assert ex.episode_seed(7, "hesitant", 3) == ex.episode_seed(7, "hesitant", 3) != ex.episode_seed(8, "hesitant", 3)
+    assert spec.episode_seed(7, "hesitant", 3) == spec.episode_seed(7, "hesitant", 3) != spec.episode_seed(8, "hesitant", 3)
 
 
 def test_batch_keys_are_the_single_episode_keys():
     import jax
 
-    keys = np.asarray(ex._keys([5, 2**31 - 1]))
+    keys = np.asarray(batch._keys([5, 2**31 - 1]))
     np.testing.assert_array_equal(keys[1], np.asarray(jax.random.PRNGKey(2**31 - 1)))
 
 
 def test_plan_batches_skips_done_episodes():
-    cfg = ex.EvalConfig(ex.AgentSpec.of("x"), ("hesitant", "none"), 5, 1)
-    tasks = ex.plan_batches(cfg, {("hesitant", 1), ("none", 0), ("none", 1), ("none", 2)}, 2)
+    cfg = spec.EvalConfig(spec.AgentSpec.of("x"), ("hesitant", "none"), 5, 1)
+    tasks = batch.plan_batches(cfg, {("hesitant", 1), ("none", 0), ("none", 1), ("none", 2)}, 2)
     assert [(t.mode, t.episodes) for t in tasks] == [("hesitant", (0, 2)), ("hesitant", (3, 4)), ("none", (3, 4))]
-    assert tasks[0].seeds == (ex.episode_seed(1, "hesitant", 0), ex.episode_seed(1, "hesitant", 2))
+    assert tasks[0].seeds == (spec.episode_seed(1, "hesitant", 0), spec.episode_seed(1, "hesitant", 2))
 
 
 def test_parse_set_and_modes():
-    assert ex.parse_set(["rho_h=0.1", "n_particles=8", "use_conditional_reset=False", "name=x"]) == {
+    assert spec.parse_set(["rho_h=0.1", "n_particles=8", "use_conditional_reset=False", "name=x"]) == {
         "rho_h": 0.1, "n_particles": 8, "use_conditional_reset": False, "name": "x"}  # fmt: skip
-    assert ex.parse_modes("all") == ex.MODES
-    assert ex.parse_modes("none,hesitant,none") == ("none", "hesitant")
+    assert spec.parse_modes("all") == MODES
+    assert spec.parse_modes("none,hesitant,none") == ("none", "hesitant")
     with pytest.raises(ValueError, match="bogus"):
-        ex.parse_modes("hesitant,bogus")
+        spec.parse_modes("hesitant,bogus")
     with pytest.raises(ValueError, match="KEY=VALUE"):
-        ex.parse_set(["rho_h"])
+        spec.parse_set(["rho_h"])
 
 
 def test_ablation_grid_runs_shared_configs_once():
-    cfgs = ex.ablation_configs()
-    assert len(cfgs) == 8 and len(ex.ablation_rows()) == 9
+    cfgs = sweeps.ablation_configs()
+    assert len(cfgs) == 8 and len(sweeps.ablation_rows()) == 9
     assert cfgs["rho_h=0.3_b0=0.8_no_reset"] == {"rho_h": 0.3, "b0": 0.8, "use_conditional_reset": False}
     with pytest.raises(ValueError, match="rho_h"):
-        ex.ablate("/nonexistent", extra={"rho_h": 0.5})
+        sweeps.ablate("/nonexistent", extra={"rho_h": 0.5})
 
 
 # ---- store -------------------------------------------------------------------------------------
@@ -183,9 +184,9 @@ def _paper_as_summary(metrics_row):
 
 
 def test_the_papers_own_numbers_satisfy_the_orderings():
-    base = {a: {"all": _paper_as_summary(report.paper_baseline(a)["all"])} for a in report.AGENT_LABELS}
-    rho = [{"all": _paper_as_summary(report.paper_ablation(r, 0.8)["all"])} for r in ex.RHO_SWEEP]
-    b0 = [{"all": _paper_as_summary(report.paper_ablation(0.3, b)["all"])} for b in ex.B0_SWEEP]
+    base = {a: {"all": _paper_as_summary(report.paper_baseline(a)["all"])} for a in registry.AGENTS}
+    rho = [{"all": _paper_as_summary(report.paper_ablation(r, 0.8)["all"])} for r in sweeps.RHO_SWEEP]
+    b0 = [{"all": _paper_as_summary(report.paper_ablation(0.3, b)["all"])} for b in sweeps.B0_SWEEP]
     assert [c["holds"] for c in report.orderings(base, rho, b0)] == [True, True, True]
     rho[1] = None
     assert report.orderings(base, rho, b0)[1]["holds"] is None
@@ -195,28 +196,41 @@ def test_the_papers_own_numbers_satisfy_the_orderings():
 
 def test_ablation_table_layout():
     summaries = {label: {"all": _paper_as_summary(report.paper_ablation(r, b)["all"])} if reset else None
-                 for _, label, r, b, reset in ex.ablation_rows()}  # fmt: skip
-    md, tex = report.ablation_table(ex.ablation_rows(), summaries, "all")
+                 for _, label, r, b, reset in sweeps.ablation_rows()}  # fmt: skip
+    md, tex = report.ablation_table(sweeps.ablation_rows(), summaries, "all")
     assert md.count("\n| 0.3 | 0.8 | on |") == 2 and "| 0.3 | 0.8 | off | 0 | 0 | - | - |" in md
     assert "0.095 ± 0.012 (0.095 ± 0.012)" in md
     assert tex.count(r"\midrule") == 3 and r"$\rho_H$" in tex and r"\begin{tabular}" in tex
 
 
-@pytest.mark.parametrize("mode", ["sudden_appearance", "none"])
-def test_early_stopping_outcome_equals_the_metrics_of_the_full_episode(mode):
-    # the harness runs rollout.outcome (a while_loop that stops at the end); tables must not depend on it
+@pytest.fixture(scope="module")
+def full_and_early():
+    """jit of (metrics of the full episode, early-stopping outcome) of each key (B,), one episode after
+    another (``lax.map``, as the harness runs them); the world is an argument, so one compile serves
+    every mode. The agent models the world of mode random, as in the harness."""
     import jax
 
-    from aifdrive.agents import registry
     from aifdrive.evaluation import rollout
     from aifdrive.world.params import make_params
 
-    env = make_params(mode)
-    agent = registry.make("reactive", env, n_policies=16)
-    for seed in range(3):
-        k = jax.random.PRNGKey(seed)
-        full = rollout.metrics(rollout.episode(k, agent, env, keep_info=False), env)
-        short = rollout.outcome(k, agent, env)
-        assert set(full) == set(short)
-        for name in full:
-            np.testing.assert_allclose(np.asarray(short[name]), np.asarray(full[name]), equal_nan=True, err_msg=name)
+    agent = registry.make("reactive", make_params("random"), n_policies=16)
+    n = int(make_params("random").max_steps)
+
+    def full(key, env):
+        return rollout.metrics(rollout.episode(key, agent, env, keep_info=False, max_steps=n), env)
+
+    def early(key, env):
+        return rollout.outcome(key, agent, env, max_steps=n)
+
+    return jax.jit(lambda keys, env: (jax.lax.map(lambda k: full(k, env), keys), jax.lax.map(lambda k: early(k, env), keys)))
+
+
+@pytest.mark.parametrize("mode", ["sudden_appearance", "none"])
+def test_early_stopping_outcome_equals_the_metrics_of_the_full_episode(full_and_early, mode):
+    # the harness runs rollout.outcome (a while_loop that stops at the end); tables must not depend on it
+    from aifdrive.world.params import make_params
+
+    full, short = full_and_early(batch._keys(range(3)), make_params(mode))
+    assert set(full) == set(short)
+    for name in full:
+        np.testing.assert_allclose(np.asarray(short[name]), np.asarray(full[name]), equal_nan=True, err_msg=name)

@@ -18,8 +18,7 @@ from typer.testing import CliRunner
 from aifdrive.agents import registry
 from aifdrive.agents.base import Agent
 from aifdrive.cli import app
-from aifdrive.evaluation import experiments as ex
-from aifdrive.evaluation import store
+from aifdrive.evaluation import batch, executor, run, spec, store
 
 MODES = ("hesitant", "sudden_stop", "none")
 N = 5
@@ -43,7 +42,7 @@ def brake_agent(name, env, accel_mps2=0.0, **unknown):
 
 
 def config(**kw):
-    return ex.EvalConfig(ex.AgentSpec.of("brake", kw.pop("overrides", None), brake_agent), MODES, N, 3, **kw)
+    return spec.EvalConfig(spec.AgentSpec.of("brake", kw.pop("overrides", None), brake_agent), MODES, N, 3, **kw)
 
 
 def read(path, name):
@@ -67,7 +66,7 @@ def same_floats(a, b):
 @pytest.fixture(scope="module")
 def full(tmp_path_factory):
     out = tmp_path_factory.mktemp("full")
-    res = ex.evaluate(config(), out, batch_size=2, workers=0, progress=False)
+    res = run.evaluate(config(), out, batch_size=2, workers=0, progress=False)
     return out, res
 
 
@@ -76,8 +75,8 @@ def test_writes_the_five_files(full):
     assert all((out / f).exists() for f in FILES) and res.complete and res.episodes_run == N * len(MODES)
     rows = store.csv_to_rows(read(out, "episodes.csv"))
     assert [(r["mode"], r["episode"]) for r in rows] == [(m, i) for m in MODES for i in range(N)]
-    assert set(ex.store.COLUMNS) <= set(rows[0]) and all(r["mean_plan_ms"] > 0 for r in rows)
-    assert rows[0]["seed"] == ex.episode_seed(3, "hesitant", 0)
+    assert set(store.COLUMNS) <= set(rows[0]) and all(r["mean_plan_ms"] > 0 for r in rows)
+    assert rows[0]["seed"] == spec.episode_seed(3, "hesitant", 0)
     summary = json.loads(read(out, "summary.json"))
     assert set(summary["by_mode"]) == {*MODES, "all"} and summary["by_mode"]["all"]["n_episodes"] == 2 * N
     none = summary["by_mode"]["none"]
@@ -91,32 +90,32 @@ def test_writes_the_five_files(full):
 
 def test_resume_after_an_interruption_gives_the_same_files(full, tmp_path):
     ref, _ = full
-    part = ex.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False, max_batches=2)
+    part = run.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False, max_batches=2)
     assert not part.complete and len(part.rows) == 4
     assert json.loads(read(tmp_path, "manifest.json"))["status"] == "partial"
     # what a kill leaves behind: a half-written temporary file and the dead process's lock
     (tmp_path / "batches" / ".hesitant-00004-00004.csv.tmp999").write_text("agent,mo")
     (tmp_path / ".lock").write_text(f"{socket.gethostname()} {2**22 + 4321}")
-    done = ex.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False)
+    done = run.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False)
     assert done.complete and done.episodes_run == N * len(MODES) - 4
     for f in ("summary.json", "table.md", "table.tex"):
         assert read(tmp_path, f) == read(ref, f), f
     same_floats(outcomes(tmp_path), outcomes(ref))
-    again = ex.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False)  # nothing left to run
+    again = run.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False)  # nothing left to run
     assert again.episodes_run == 0 and read(tmp_path, "summary.json") == read(ref, "summary.json")
 
 
 def test_other_arguments_in_the_same_folder_are_refused(full):
     out, _ = full
     with pytest.raises(store.RunMismatch, match="episodes_per_mode: 5 there vs 6 now"):
-        ex.evaluate(ex.EvalConfig(config().agent, MODES, 6, 3), out, workers=0, progress=False)
+        run.evaluate(spec.EvalConfig(config().agent, MODES, 6, 3), out, workers=0, progress=False)
     with pytest.raises(store.RunMismatch, match=r"overrides.accel_mps2: '\(absent\)' there vs 1.0 now"):
-        ex.evaluate(config(overrides={"accel_mps2": 1.0}), out, workers=0, progress=False)
+        run.evaluate(config(overrides={"accel_mps2": 1.0}), out, workers=0, progress=False)
 
 
 def test_results_do_not_depend_on_workers_or_batch_size(full, tmp_path):
     ref, _ = full
-    res = ex.evaluate(config(), tmp_path, batch_size=3, workers=2, progress=False)
+    res = run.evaluate(config(), tmp_path, batch_size=3, workers=2, progress=False)
     assert res.manifest["execution"]["workers"] == 2
     same_floats(outcomes(tmp_path), outcomes(ref))
     assert read(tmp_path, "summary.json") == read(ref, "summary.json")
@@ -145,8 +144,8 @@ def test_ray_backend_gives_the_same_results(full, tmp_path):
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # Ray workers cannot import tests/
     try:
         ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
-        with ex.executor_lib.make_executor("ray", workers=1) as pool:
-            ex.evaluate(config(), tmp_path, batch_size=2, executor=pool, progress=False)
+        with executor.make_executor("ray", workers=1) as pool:
+            run.evaluate(config(), tmp_path, batch_size=2, executor=pool, progress=False)
     finally:
         ray.shutdown()
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
@@ -166,10 +165,10 @@ def test_tiny_active_inference_run(tmp_path):
     manifest = json.loads(read(tmp_path, "manifest.json"))
     assert manifest["config"]["agent_params"]["belief"]["n_particles"] == 8
     rows = store.csv_to_rows(read(tmp_path, "episodes.csv"))
-    spec = ex.AgentSpec.of("active_inference", ex.parse_set(sets))
-    alone = ex.run_batch(ex.BatchTask(spec, "sudden_stop", (1,), (rows[1]["seed"],), 2))  # compiled already
+    agent = spec.AgentSpec.of("active_inference", spec.parse_set(sets))
+    alone = batch.run_batch(batch.BatchTask(agent, "sudden_stop", (1,), (rows[1]["seed"],), 2))  # compiled already
     assert alone["compile_s"] == 0.0
-    again = ex.batch_rows(ex.BatchTask(spec, "sudden_stop", (1,), (rows[1]["seed"],), 2), alone, "active_inference")[0]
+    again = batch.batch_rows(batch.BatchTask(agent, "sudden_stop", (1,), (rows[1]["seed"],), 2), alone, "active_inference")[0]
     same_floats([{k: again[k] for k in rows[1] if k not in store.TIMING_COLUMNS}],
                 [{k: rows[1][k] for k in rows[1] if k not in store.TIMING_COLUMNS}])
     assert np.isfinite(rows[0]["min_ttc_s"])

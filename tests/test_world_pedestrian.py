@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from aifdrive.world import pedestrian, scenario
-from aifdrive.world.params import DECEPTIVE, HESITANT, MODES, SUDDEN_APPEARANCE, SUDDEN_STOP, TURNING_BACK, make_params
+from aifdrive.world.params import MODE_NAMES, MODES, make_params, mode_id
 
 N_SAMPLE = 4000  # sampled starts / parameters per mode
 N_ROLL, T_ROLL = 600, 260  # scripted episodes per mode, steps (26 s: every mode has time to finish)
@@ -211,5 +211,16 @@ def test_sudden_appearance_bursts_out_then_runs_at_v_max(rollouts):
     np.testing.assert_allclose(traj.vy_mps[:, -1], traj.v_max_mps[:, -1], atol=TOL)
 
 
-def test_mode_ids_are_the_paper_order():
-    assert (HESITANT, DECEPTIVE, TURNING_BACK, SUDDEN_STOP, SUDDEN_APPEARANCE) == tuple(range(5))
+def test_mode_ids_are_the_paper_order(samples):
+    # MODE_NAMES lists the behaviour modes in appendix B's order; a mode's id is its index there
+    assert MODE_NAMES == ("hesitant", "deceptive_accelerating", "turning_back", "sudden_stop", "sudden_appearance",
+                          "random", "none")  # fmt: skip
+    ids = {"hesitant": pedestrian.HESITANT, "deceptive_accelerating": pedestrian.DECEPTIVE,
+           "turning_back": pedestrian.TURNING_BACK, "sudden_stop": pedestrian.SUDDEN_STOP,
+           "sudden_appearance": pedestrian.SUDDEN_APPEARANCE, "random": pedestrian.RANDOM, "none": pedestrian.NONE}  # fmt: skip
+    for name, i in ids.items():
+        assert MODE_NAMES[i] == name and mode_id(name) == i and make_params(name).mode == i, name
+    # the constants the pedestrian branches on are the ids it carries: its own mode's (random: one of the five)
+    for name in MODES:
+        assert np.all(samples[name].mode == ids[name]), name
+    assert set(np.unique(samples["random"].mode).tolist()) == {ids[m] for m in MODES}

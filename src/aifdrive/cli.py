@@ -7,12 +7,15 @@ parameter and exit code 2, before anything runs.
 from __future__ import annotations
 
 import enum
+import inspect
 from dataclasses import fields
 from pathlib import Path
-from typing import List, Optional
+from typing import List, NamedTuple, Optional, get_type_hints
 
 import typer
 
+from aifdrive.agents.registry import AGENTS
+from aifdrive.evaluation.batch import DEFAULT_BATCH
 from aifdrive.world.params import MODE_NAMES, EnvParams
 
 app = typer.Typer(
@@ -135,29 +138,55 @@ def bench(
     typer.echo(json.dumps(rows, indent=1) if json_out else b.format_table(rows))
 
 
-
-# ---- evaluation: evaluate, ablate, reproduce (aifdrive.evaluation.experiments) -------------------
+# ---- evaluation: evaluate (aifdrive.evaluation.run), ablate, reproduce (aifdrive.evaluation.sweeps) ----
 
 _SET_HELP = "agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"
-_WORKERS_HELP = "worker processes (default: one per core; 0 = run in this process)"
-# how batches run: the same options for evaluate, ablate and reproduce
-_WORKERS = typer.Option(None, min=0, help=_WORKERS_HELP)
-_BATCH_SIZE = typer.Option(8, min=1, help="episodes per vmapped batch")
-_BACKEND = typer.Option("local", help="local (process pool) or ray")
-_ADDRESS = typer.Option(None, help="Ray cluster address (with --backend ray), e.g. auto")
-_PROGRESS = typer.Option(True, help="show progress bars")
 
 
-def _executor_options(backend: str, address: Optional[str]) -> None:
-    from aifdrive.evaluation import executor
+class Batching(NamedTuple):
+    """How batches run: the options evaluate, ablate and reproduce share, as their library functions name them."""
 
-    if backend not in executor.BACKENDS:
-        raise ValueError(f"--backend must be one of {', '.join(executor.BACKENDS)}; got {backend!r}")
-    if address and backend != "ray":
-        raise ValueError("--address needs --backend ray")
+    workers: Optional[int]
+    batch_size: int
+    backend: str
+    address: Optional[str]
+    progress: bool
 
 
-@app.command()
+_BATCHING = (  # Batching's fields as command-line options
+    typer.Option(None, min=0, help="worker processes (default: one per core; 0 = run in this process)"),
+    typer.Option(DEFAULT_BATCH, min=1, help="episodes per batch (one compiled lax.map, one episode after another)"),
+    typer.Option("local", help="local (process pool) or ray"),
+    typer.Option(None, help="Ray cluster address (with --backend ray), e.g. auto"),
+    typer.Option(True, help="show progress bars"),
+)
+
+
+def _batch_command(command):
+    """Register ``command(..., batching: Batching)`` as a command whose last options are Batching's
+    fields; the backend and address are checked before the command runs."""
+    sig = inspect.signature(command, eval_str=True)
+    own = [p for p in sig.parameters.values() if p.name != "batching"]
+    hints = get_type_hints(Batching)
+    batch = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=opt, annotation=hints[name])
+             for name, opt in zip(Batching._fields, _BATCHING)]  # fmt: skip
+
+    def run(**kw):
+        from aifdrive.evaluation import executor
+
+        b = Batching(*(kw.pop(name) for name in Batching._fields))
+        if b.backend not in executor.BACKENDS:
+            raise _bad_input(ValueError(f"--backend must be one of {', '.join(executor.BACKENDS)}; got {b.backend!r}"))
+        if b.address and b.backend != "ray":
+            raise _bad_input(ValueError("--address needs --backend ray"))
+        return command(**kw, batching=b)
+
+    run.__signature__ = sig.replace(parameters=[*own, *batch])
+    run.__name__, run.__doc__ = command.__name__, command.__doc__
+    return app.command()(run)
+
+
+@_batch_command
 def evaluate(
     agent: str = typer.Option("active_inference", help="agent name (aifdrive.agents.registry)"),
     episodes_per_mode: int = typer.Option(120, min=1, help="episodes of each mode (the paper: 120)"),
@@ -165,20 +194,16 @@ def evaluate(
     seed: int = typer.Option(0, min=0, help="run seed; episode i of mode m gets a seed derived from (seed, m, i)"),
     out: Path = typer.Option(Path("runs/evaluate"), help="output folder (rerun the same command to resume)"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help=_SET_HELP),
-    workers: Optional[int] = _WORKERS,
-    batch_size: int = _BATCH_SIZE,
-    backend: str = _BACKEND,
-    address: Optional[str] = _ADDRESS,
-    progress: bool = _PROGRESS,
+    *,
+    batching: Batching,
 ) -> None:
     """Run N episodes of each mode; write episodes.csv, summary.json, manifest.json, table.md, table.tex."""
-    from aifdrive.evaluation import experiments as ex
+    from aifdrive.evaluation import run as run_lib
+    from aifdrive.evaluation import spec
 
     try:
-        _executor_options(backend, address)
-        cfg = ex.EvalConfig(ex.AgentSpec.of(agent, ex.parse_set(set_)), ex.parse_modes(modes), episodes_per_mode, seed)
-        res = ex.evaluate(cfg, out, batch_size=batch_size, workers=workers, backend=backend, address=address,
-                          progress=progress)  # fmt: skip
+        cfg = spec.EvalConfig(spec.AgentSpec.of(agent, spec.parse_set(set_)), spec.parse_modes(modes), episodes_per_mode, seed)
+        res = run_lib.evaluate(cfg, out, **batching._asdict())
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo((out / "table.md").read_text())
@@ -186,58 +211,47 @@ def evaluate(
                f"{res.wall_s:.0f} s) -> {out}")  # fmt: skip
 
 
-@app.command()
+@_batch_command
 def ablate(
     out: Path = typer.Option(Path("runs/ablate"), help="output folder (a subfolder per configuration)"),
     episodes_per_mode: int = typer.Option(120, min=1, help="episodes of each mode per configuration"),
     seed: int = typer.Option(0, min=0, help="run seed (the same episodes for every configuration)"),
     modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override for every configuration"),
-    workers: Optional[int] = _WORKERS,
-    batch_size: int = _BATCH_SIZE,
-    backend: str = _BACKEND,
-    address: Optional[str] = _ADDRESS,
-    progress: bool = _PROGRESS,
+    *,
+    batching: Batching,
 ) -> None:
     """The paper's ablation: rho_H in {0, 0.1, 0.3, 0.8} at B0 = 0.8, B0 in {0, 0.2, 0.4, 0.8} at rho_H = 0.3,
     and Conditional Reset off; tables beside the paper's in OUT/ablation.md and OUT/ablation.tex."""
-    from aifdrive.evaluation import experiments as ex
+    from aifdrive.evaluation import spec, sweeps
 
     try:
-        _executor_options(backend, address)
-        res = ex.ablate(out, episodes_per_mode=episodes_per_mode, seed=seed, modes=ex.parse_modes(modes),
-                        extra=ex.parse_set(set_), batch_size=batch_size, workers=workers, backend=backend,
-                        address=address, progress=progress)  # fmt: skip
+        res = sweeps.ablate(out, episodes_per_mode=episodes_per_mode, seed=seed, modes=spec.parse_modes(modes),
+                            extra=spec.parse_set(set_), **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo((out / "ablation.md").read_text().split("\n### ")[0])
     typer.echo(f"{len(res.runs)} configurations, {res.wall_s:.0f} s -> {out}")
 
 
-@app.command()
+@_batch_command
 def reproduce(
     out: Path = typer.Option(Path("runs/reproduce"), help="output folder; ends in OUT/REPRODUCTION.md"),
     episodes_per_mode: int = typer.Option(120, min=1, help="episodes of each mode per row (the paper: 120)"),
     seed: int = typer.Option(0, min=0, help="run seed"),
-    agents: str = typer.Option(",".join(("reactive", "rule_based", "ppo_lstm", "active_inference")),
-                               help="baseline-table agents, comma-separated"),  # fmt: skip
+    agents: str = typer.Option(",".join(AGENTS), help="baseline-table agents, comma-separated"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override (every ablation row and ours)"),
-    workers: Optional[int] = _WORKERS,
-    batch_size: int = _BATCH_SIZE,
-    backend: str = _BACKEND,
-    address: Optional[str] = _ADDRESS,
-    progress: bool = _PROGRESS,
+    *,
+    batching: Batching,
 ) -> None:
     """The baseline table, the ablation tables and the per-mode tables, beside the paper, in one resumable
     command; writes OUT/REPRODUCTION.md."""
-    from aifdrive.evaluation import experiments as ex
+    from aifdrive.evaluation import spec, sweeps
 
     try:
-        _executor_options(backend, address)
         names = tuple(a.strip() for a in agents.split(",") if a.strip())
-        path = ex.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names, extra=ex.parse_set(set_),
-                            batch_size=batch_size, workers=workers, backend=backend, address=address,
-                            progress=progress)  # fmt: skip
+        path = sweeps.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names,
+                                extra=spec.parse_set(set_), **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo(path.read_text().split("\n## Comparison")[0])

@@ -1,1 +1,1 @@
-"""Running episodes and recording them: traces, configs, metrics, experiments."""
+"""Running episodes and recording them: traces, configs, metrics, evaluation runs and the paper's sweeps."""

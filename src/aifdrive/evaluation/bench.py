@@ -41,8 +41,8 @@ def time_agent_step(m: int, n: int, *, repeats: int = 50, seed: int = 0, **agent
 
     env = make_params("random")
     agent = active_inference.make(env, n_policies=m, n_particles=n, **agent_overrides)
-    # parameters are compile-time constants, as for a deployed agent (and in the evaluation harness);
-    # passing all ~110 leaves as traced arguments blocks constant folding and costs about 1 ms per step
+    # parameters are compile-time constants, as for a deployed agent (and in the evaluation harness):
+    # passing every leaf as a traced argument blocks constant folding and makes each step slower
     act = jax.jit(lambda k, s, o: agent.act(k, s, o, agent.params))
     key = jax.random.PRNGKey(seed)
     obs, _ = scenario.reset(key, env)

@@ -1,16 +1,25 @@
-"""The paper's table metrics (section 4.1.2) from per-episode outcomes: mean and standard error.
+"""The paper's table metrics (section 4.1.2) from per-episode outcomes, and the one glossary of the words
+the evaluation's outputs use (episodes.csv columns, summary.json keys, table headers).
 
-Populations (the paper says "successful runs" for PT, MD and TTC; PR = "avoids a collision"):
+Per episode (``rollout.outcome`` and ``rollout.metrics``; a row of episodes.csv):
 
-- CR: every run; share with a collision.        PR = 1 - CR (a timed-out run counts as a pass).
-- PT: runs that reached the goal (a timed-out run has no pass time).
-- MD, TTC: successful runs = runs without a collision (PR's population, timed-out runs included).
-  MD ignores runs without a pedestrian (distance inf, mode ``none``); TTC is capped at 10 s (a run with
-  no pedestrian, or one never on a collision course, has TTC = cap), as the paper's saturated values show.
+- ``collided``: the ego hit the pedestrian.
+- ``passed``: the ego reached the goal line (without a collision): the runs PT is over. This is not
+  the paper's "pass" of PR; see ``pass_rate``.
+- ``timed_out``: neither collided nor passed within the step limit (such a run avoided a collision).
+- ``pass_time_s``: time to the goal line, nan unless ``passed``.
+- ``min_distance_m``: the smallest distance from the ego's footprint to the pedestrian (inf without one).
+- ``min_ttc_s``: the smallest time to collision (capped); ``n_steps``: agent steps the episode ran.
 
-Standard error = sample standard deviation (ddof = 1) / sqrt(n); for a rate p that is sqrt(p(1-p)/(n-1)).
-A metric with no run in its population is ``None`` (the paper's table prints it as "-"); one run gives
-a mean and se ``None``.
+Per set of episodes (``summarize``; a mode's entry of summary.json, a row of a table):
+
+- ``pass_rate`` = the paper's PR = 1 - CR: a timed-out run avoids a collision and counts as a pass,
+  so PR is not the share of ``passed`` runs (that share is ``n_reached_goal`` / ``n_episodes``).
+- ``collision_rate`` = CR; ``pass_time_s``, ``min_distance_m``, ``min_ttc_s`` = PT, MD, TTC: each a
+  mean and standard error over its population, which ``DEFINITIONS`` gives (every summary.json
+  records that text as ``definitions``).
+- ``n_episodes``, ``n_collided``, ``n_reached_goal`` (runs that ``passed``), ``n_timed_out``.
+- ``"all"`` (``POOLED``): the runs of the five behaviour modes together.
 """
 
 from __future__ import annotations
@@ -25,6 +34,19 @@ METRICS = ("pass_rate", "collision_rate", "pass_time_s", "min_distance_m", "min_
 SHORT = {"pass_rate": "PR", "collision_rate": "CR", "pass_time_s": "PT", "min_distance_m": "MD", "min_ttc_s": "TTC"}
 TTC_CAP_S = 10.0
 POOLED = "all"  # the paper's "averaged across 5 scenarios": all runs of the behaviour modes together
+
+# the population of each metric and the standard error, as every summary.json records them
+DEFINITIONS = """Populations (the paper says "successful runs" for PT, MD and TTC; PR = "avoids a collision"):
+
+- CR: every run; share with a collision.        PR = 1 - CR (a timed-out run counts as a pass).
+- PT: runs that reached the goal (a timed-out run has no pass time).
+- MD, TTC: successful runs = runs without a collision (PR's population, timed-out runs included).
+  MD ignores runs without a pedestrian (distance inf, mode ``none``); TTC is capped at 10 s (a run with
+  no pedestrian, or one never on a collision course, has TTC = cap), as the paper's saturated values show.
+
+Standard error = sample standard deviation (ddof = 1) / sqrt(n); for a rate p that is sqrt(p(1-p)/(n-1)).
+A metric with no run in its population is ``None`` (the paper's table prints it as "-"); one run gives
+a mean and se ``None``."""
 
 
 def mean_se(values: Iterable[float]) -> dict | None:

@@ -1,5 +1,6 @@
 """Tables in the paper's layout (Markdown and LaTeX), our value beside the paper's in every cell where
-the paper has one, and the checks of the paper's orderings.
+the paper has one, the checks of the paper's orderings, and the files of the sweeps that hold them
+(ablation.md/.tex, baseline.md/.tex, REPRODUCTION.md).
 
 The paper's numbers come from ``data/paper_results.json`` (mean, standard error; ``null`` = no
 successful run, printed "-" as in the paper).
@@ -11,9 +12,13 @@ import json
 import math
 from functools import lru_cache
 from importlib import resources
-from typing import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Mapping, Sequence
 
+from aifdrive import io as aio
+from aifdrive.agents.registry import AGENTS, LABELS
 from aifdrive.evaluation.metrics import METRICS, POOLED, SHORT
+from aifdrive.world.params import MODES
 
 MODE_LABELS = {
     "turning_back": "Turning-Back", "deceptive_accelerating": "Deceptive Accelerating", "sudden_stop": "Sudden Stop",
@@ -21,10 +26,10 @@ MODE_LABELS = {
     POOLED: "All (5 modes pooled)",
 }  # fmt: skip
 PAPER_MODE_ORDER = ("turning_back", "deceptive_accelerating", "sudden_stop", "sudden_appearance", "hesitant")  # appendix C/D
-AGENT_LABELS = {"reactive": "Reactive", "rule_based": "Rule-based", "ppo_lstm": "PPO-LSTM", "active_inference": "Ours"}
 ARROWS = {"pass_rate": "↑", "collision_rate": "↓", "pass_time_s": "↓", "min_distance_m": "↑", "min_ttc_s": "↑"}
 TEX_ARROWS = {"↑": r"$\uparrow$", "↓": r"$\downarrow$"}
 HEADERS = {"pass_rate": "PR", "collision_rate": "CR", "pass_time_s": "PT [s]", "min_distance_m": "MD [m]", "min_ttc_s": "TTC [s]"}
+AblationRow = tuple[str, str, float, float, bool]  # (group, run label, rho_H, B0, conditional reset)
 
 
 @lru_cache(maxsize=1)
@@ -152,16 +157,15 @@ def run_table(by_mode: Mapping, modes: Sequence[str], paper: Mapping | None, tit
 
 def baseline_table(summaries: Mapping[str, Mapping], mode: str) -> tuple[str, str]:
     """The paper's table 2 (``mode`` = "all") or an appendix-D table: a row per agent."""
-    agents = [a for a in AGENT_LABELS if a in summaries]
-    rows = [([AGENT_LABELS[a]], (summaries[a] or {}).get(mode), (paper_baseline(a) or {}).get(mode)) for a in agents]
+    agents = [a for a in AGENTS if a in summaries]
+    rows = [([LABELS[a]], (summaries[a] or {}).get(mode), (paper_baseline(a) or {}).get(mode)) for a in agents]
     title = f"Comparison with the baselines ({MODE_LABELS.get(mode, mode)})"
     md, tex = table(rows, ["Method"], breaks=[len(rows) - 1] if "active_inference" in agents and len(rows) > 1 else [],
                     caption=title)  # fmt: skip
     return f"### {title}\n\n{md}\n{LEGEND}\n", tex
 
 
-def ablation_table(configs: Sequence[tuple[str, str, float, float, bool]], summaries: Mapping[str, Mapping],
-                   mode: str) -> tuple[str, str]:  # fmt: skip
+def ablation_table(configs: Sequence[AblationRow], summaries: Mapping[str, Mapping], mode: str) -> tuple[str, str]:
     """The paper's table 1 (``mode`` = "all") or an appendix-C table. ``configs``: (group, run label,
     rho_H, B0, conditional reset) in row order; a rule where the group changes (rho_H sweep, B0 sweep,
     reset switch). A run may appear in two groups, as the paper's shared row does."""
@@ -197,12 +201,12 @@ def falls(values: Sequence[float | None]) -> bool | str | None:
 def orderings(baseline: Mapping[str, Mapping], rho_sweep: Sequence[Mapping], b0_sweep: Sequence[Mapping]) -> list[dict]:
     """The paper's claims on pooled CR: Reactive > Rule-based > PPO-LSTM > ours; CR falls as rho_H rises
     (B0 = 0.8) and as B0 rises (rho_H = 0.3). Each: {"claim", "values", "holds" (None = not run)}."""
-    agents = ["reactive", "rule_based", "ppo_lstm", "active_inference"]
+    agents = list(AGENTS)  # the paper's table order is its order of falling CR
     base = [_cr(baseline.get(a)) for a in agents]
     rho = [_cr(s) for s in rho_sweep]
     b0 = [_cr(s) for s in b0_sweep]
     return [
-        {"claim": "CR: Reactive > Rule-based > PPO-LSTM > ours", "values": dict(zip(agents, base)), "holds": falls(base)},
+        {"claim": "CR: " + " > ".join(LABELS[a] for a in agents), "values": dict(zip(agents, base)), "holds": falls(base)},
         {"claim": "CR falls as rho_H rises (0, 0.1, 0.3, 0.8; B0 = 0.8)", "values": rho, "holds": falls(rho)},
         {"claim": "CR falls as B0 rises (0, 0.2, 0.4, 0.8; rho_H = 0.3)", "values": b0, "holds": falls(b0)},
     ]  # fmt: skip
@@ -217,3 +221,73 @@ def orderings_md(items: Sequence[Mapping]) -> str:
         holds = {True: "yes", "ties": "only with ties", False: "**no**", None: "not run"}[it["holds"]]
         lines.append(f"| {it['claim']} | {shown} | {holds} |")
     return "\n".join(lines) + "\n"
+
+
+# ---- the files of the sweeps ----------------------------------------------------------------------
+
+def mode_order(modes: Sequence[str]) -> list[str]:
+    """The tables of a sweep: the pooled one (when there are behaviour modes), those modes in the
+    paper's order, then any other mode."""
+    behaviour = [m for m in PAPER_MODE_ORDER if m in modes]
+    return ([POOLED] if behaviour else []) + behaviour + [m for m in modes if m not in MODES]
+
+
+def _write_pair(out_dir: Path, name: str, parts: Sequence[tuple[str, str]]) -> str:
+    """``name.md`` and ``name.tex`` of (Markdown, LaTeX) tables; the Markdown."""
+    md = "\n".join(p[0] for p in parts)
+    aio.atomic_write_text(Path(out_dir) / f"{name}.md", md)
+    aio.atomic_write_text(Path(out_dir) / f"{name}.tex", "\n".join(p[1] for p in parts))
+    return md
+
+
+def write_ablation_tables(out_dir: Path, configs: Sequence[AblationRow], summaries: Mapping[str, Mapping],
+                          modes: Sequence[str]) -> str:  # fmt: skip
+    """ablation.md / ablation.tex: an ``ablation_table`` per mode of ``mode_order(modes)``."""
+    return _write_pair(out_dir, "ablation", [ablation_table(configs, summaries, m) for m in mode_order(modes)])
+
+
+def write_baseline_tables(out_dir: Path, baseline: Mapping[str, Mapping]) -> str:
+    """baseline.md / baseline.tex: a ``baseline_table`` per mode (pooled first)."""
+    return _write_pair(out_dir, "baseline", [baseline_table(baseline, m) for m in mode_order(MODES)])
+
+
+def reproduction_md(baseline: Mapping[str, Mapping], ablation: Mapping[str, Mapping], configs: Sequence[AblationRow],
+                    runs: Mapping[str, Any], *, wall_s: float, totals: Mapping, estimate_s: float,
+                    episodes_per_mode: int, extra: Mapping, workers: int) -> str:  # fmt: skip
+    """REPRODUCTION.md. ``baseline``/``ablation``: {agent / run label: summary by mode}; ``configs``: the
+    ablation rows (the "rho" and "b0" groups are the sweeps the orderings check); ``runs``: {name:
+    RunResult}; ``totals``: ``sweeps.throughput`` of the runs; ``estimate_s``: the wall time at 120
+    episodes per mode."""
+    t = totals
+    rho = [ablation.get(label) for group, label, *_ in configs if group == "rho"]
+    b0 = [ablation.get(label) for group, label, *_ in configs if group == "b0"]
+    lines = [
+        "# Reproduction of the paper's tables",
+        "",
+        f"{episodes_per_mode} episodes per behaviour mode ({5 * episodes_per_mode} per row; the paper: 120 / 600)"
+        + (f"; active-inference overrides {dict(extra)} (not the paper's configuration)" if extra else "") + ".",
+        "",
+        f"- wall time of this call: {wall_s:.0f} s; over all calls that produced these runs: {t['wall_s']:.0f} s for "
+        f"{t['episodes']} episodes ({t['episodes'] / t['wall_s']:.3f} episodes/s)" if t["wall_s"] else f"- wall time {wall_s:.0f} s",
+        f"- batch compute {t['compute_s_per_episode']:.2f} s per episode slot; {t['n_compiles']} compilations, {t['compile_s']:.0f} s",
+        f"- estimated wall time at 120 episodes per mode with {workers} worker(s) like these: {estimate_s / 3600:.1f} h",
+        f"- git revision {aio.git_revision()}",
+        "",
+        "## The paper's orderings",
+        "",
+        orderings_md(orderings(baseline, rho, b0)),
+        "## Comparison with the baselines (paper table 2, appendix D)",
+        "",
+        *(baseline_table(baseline, m)[0] for m in mode_order(MODES)),
+        "## Ablation (paper table 1, appendix C)",
+        "",
+        *(ablation_table(configs, ablation, m)[0] for m in mode_order(MODES)),
+        "## Runs",
+        "",
+        "| run | status | episodes | wall s | episodes/s |",
+        "|---|---|---|---|---|",
+        *(f"| {k} | {r.manifest['status']} | {len(r.rows)} | {r.manifest['execution']['wall_s']:.0f} | "
+          f"{r.manifest['execution'].get('episodes_per_s') or 0:.3f} |" for k, r in runs.items()),
+        "",
+    ]  # fmt: skip
+    return "\n".join(lines)

@@ -1,7 +1,9 @@
-"""Episodes of any agent in the world: one episode is one ``lax.scan``, a batch is ``vmap`` of it.
+"""Episodes of any agent in the world: ``episode`` keeps every step (one ``lax.scan``), ``outcome``
+keeps only the per-episode metrics (a ``while_loop`` that stops when the episode ends).
 
 The world freezes once an episode terminates, so a fixed ``max_steps`` scan is exact; ``alive`` marks
-the steps that belong to the episode. Per-episode metrics follow the paper (section 4.1.2).
+the steps that belong to the episode. The per-episode metrics (``metrics``, ``outcome``) follow the
+paper (section 4.1.2); their names are defined in the glossary of ``aifdrive.evaluation.metrics``.
 """
 
 from __future__ import annotations
@@ -69,8 +71,9 @@ def episode(key, agent: Agent, env: EnvParams, *, keep_info: bool = True, max_st
 
 
 def metrics(ep: Episode, env: EnvParams) -> dict:
-    """Outcome of one episode: collided, passed, timed_out, pass_time_s (nan unless passed),
-    min_distance_m (footprint to pedestrian; inf without one), min_ttc_s (capped)."""
+    """Outcome of one episode: collided, passed (reached the goal line), timed_out, pass_time_s (nan
+    unless passed), min_distance_m (inf without a pedestrian), min_ttc_s (capped), n_steps; each a
+    scalar, named as in the glossary of ``aifdrive.evaluation.metrics``."""
     s = ep.state
     alive = ep.alive
     collided = jnp.any(s.collided & alive)

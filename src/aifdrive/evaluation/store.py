@@ -26,7 +26,6 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from aifdrive import io as aio
-from aifdrive.evaluation import trace
 
 COLUMNS = (
     "agent", "mode", "episode", "seed", "collided", "passed", "timed_out", "pass_time_s",
@@ -161,7 +160,7 @@ def check_identity(run_dir: Path, config: Mapping, derived: Sequence[str] = ()) 
 
 
 def write_manifest(run_dir: Path, manifest: Mapping) -> Path:
-    return trace.write_config_json(Path(run_dir) / "manifest.json", manifest)
+    return aio.write_json(Path(run_dir) / "manifest.json", manifest)
 
 
 class FolderLock:

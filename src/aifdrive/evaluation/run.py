@@ -1,0 +1,192 @@
+"""A whole evaluation run: ``evaluate(cfg, out_dir)`` runs (or resumes) one ``EvalConfig`` into a folder.
+
+The folder (see ``store``): ``manifest.json`` first (the run's identity, refused with the differences
+named when the folder holds another run), a batch file per finished batch, and ``episodes.csv``,
+``summary.json``, ``table.md``, ``table.tex`` rewritten from every finished episode after each batch.
+Rerunning the same command resumes: only the episodes without a batch file run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from aifdrive import io as aio
+from aifdrive.evaluation import executor as executor_lib
+from aifdrive.evaluation import metrics, report, store
+from aifdrive.evaluation.batch import DEFAULT_BATCH, BatchTask, batch_rows, plan_batches, run_batch
+from aifdrive.evaluation.spec import SEED_RULE, EvalConfig, agent_world
+from aifdrive.world.params import MODES
+
+
+def params_record(agent) -> tuple[dict | None, str]:
+    """(the agent's parameters as a dict when it has ``to_dict``, a digest of every parameter leaf)."""
+    import jax
+
+    leaves, treedef = jax.tree.flatten(agent.params)
+    h = hashlib.sha256(str(treedef).encode())
+    for leaf in leaves:
+        a = np.asarray(leaf)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    to_dict = getattr(agent.params, "to_dict", None)
+    return (store.jsonable(to_dict()) if callable(to_dict) else None), h.hexdigest()[:16]
+
+
+def identity(cfg: EvalConfig, agent) -> dict:
+    """What decides the results; a folder holds one run of exactly this."""
+    params, digest = params_record(agent)
+    spec = cfg.agent
+    out = {
+        "agent": spec.name,
+        "agent_factory": None if spec.factory is None else f"{spec.factory.__module__}.{spec.factory.__qualname__}",
+        "overrides": dict(spec.overrides),
+        "modes": list(cfg.modes),
+        "episodes_per_mode": cfg.episodes_per_mode,
+        "seed": cfg.seed,
+        "seed_rule": SEED_RULE,
+        "world": {k: v for k, v in agent_world().to_dict().items() if k != "mode"},
+    }
+    # the readable dict when there is one (a digest of float leaves would differ on harmless dtype changes)
+    out.update({"agent_params": params} if params is not None else {"agent_params_digest": digest})
+    return store.jsonable(out)
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    summary: dict
+    rows: list
+    complete: bool
+    episodes_run: int  # in this call
+    wall_s: float  # of this call
+    manifest: dict = field(default_factory=dict)
+
+
+def summary_doc(cfg: EvalConfig, rows: Sequence[Mapping], complete: bool) -> dict:
+    pooled = [m for m in cfg.modes if m in MODES]
+    return {
+        "agent": cfg.agent.name,
+        "overrides": dict(cfg.agent.overrides),
+        "episodes_per_mode": cfg.episodes_per_mode,
+        "seed": cfg.seed,
+        "complete": complete,
+        "pooled_modes": pooled,
+        "definitions": metrics.DEFINITIONS,
+        "by_mode": metrics.summarize_by_mode(rows, cfg.modes, pooled),
+    }
+
+
+def write_outputs(out_dir: Path, cfg: EvalConfig, rows: Sequence[Mapping], paper: Mapping | None, paper_src: str,
+                  complete: bool) -> dict:  # fmt: skip
+    """episodes.csv, summary.json, table.md, table.tex from the rows (each atomically)."""
+    rows = store.sort_rows(rows, cfg.modes)
+    store.write_episodes_csv(out_dir, rows)
+    summary = summary_doc(cfg, rows, complete)
+    aio.write_json(out_dir / "summary.json", summary)
+    title = _title(cfg) + ("" if complete else " (partial)")
+    md, tex = report.run_table(summary["by_mode"], cfg.modes, paper, title)
+    aio.atomic_write_text(out_dir / "table.md", f"{md}\nPaper values: {paper_src}.\n")
+    aio.atomic_write_text(out_dir / "table.tex", tex)
+    return summary
+
+
+def _title(cfg: EvalConfig) -> str:
+    sets = ", ".join(f"{k}={v}" for k, v in cfg.agent.overrides)
+    return f"{cfg.agent.name}{f' ({sets})' if sets else ''}, {cfg.episodes_per_mode} episodes per mode, seed {cfg.seed}"
+
+
+def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_BATCH, executor=None,
+             workers: int | None = None, backend: str = "local", address: str | None = None,
+             progress: bool = True, max_batches: int | None = None, label: str | None = None) -> RunResult:  # fmt: skip
+    """Run (or resume) ``cfg`` into ``out_dir``. ``executor`` shares workers across runs (else one is made
+    with ``workers``/``backend`` and closed). ``max_batches`` stops after that many batches (a planned
+    interruption; rerun to resume). Raises ValueError (bad agent overrides) or store.RunMismatch."""
+    from tqdm import tqdm
+
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1; got {batch_size}")
+    out_dir = Path(out_dir)
+    agent = cfg.agent.build()  # bad overrides fail here, before anything is written
+    ident = identity(cfg, agent)
+    paper, paper_src = report.paper_reference(cfg.agent.name, ident.get("agent_params"))
+    label = label or cfg.agent.name
+    t_start = time.perf_counter()
+    with store.FolderLock(out_dir):
+        stored = store.check_identity(out_dir, ident, derived=("agent_params", "agent_params_digest", "world"))
+        wanted = {(m, i) for m in cfg.modes for i in range(cfg.episodes_per_mode)}
+        rows = [r for r in store.read_batches(out_dir) if (r["mode"], r["episode"]) in wanted]
+        tasks = plan_batches(cfg, {(r["mode"], r["episode"]) for r in rows}, batch_size)
+        prev = (stored or {}).get("execution", {})
+        manifest = {
+            "config": ident,
+            "execution": {
+                "batch_size": batch_size, "backend": backend if executor is None else type(executor).__name__,
+                "workers": _n_workers(executor, workers, len(tasks)), "created": prev.get("created", now()),
+                "wall_s": prev.get("wall_s", 0.0), "episodes_run": prev.get("episodes_run", 0),
+                "batch_compute_s": prev.get("batch_compute_s", 0.0), "batch_episode_slots": prev.get("batch_episode_slots", 0),
+                "compile_s": prev.get("compile_s", []), "git_revisions": sorted({*prev.get("git_revisions", []), str(aio.git_revision())}),
+            },
+            "status": "running",
+            "paper_reference": paper_src,
+            **aio.run_metadata(),
+        }  # fmt: skip
+        store.write_manifest(out_dir, manifest)
+        n_run, ex = 0, executor
+        bar = tqdm(total=len(wanted), initial=len(rows), desc=label, unit="ep", disable=not progress, dynamic_ncols=True)
+        bar.set_postfix(collisions=sum(int(r["collided"]) for r in rows))
+        try:
+            if tasks and ex is None:
+                ex = executor_lib.make_executor(backend, manifest["execution"]["workers"], address)
+            results = ex.map_unordered(run_batch, tasks) if tasks else iter(())
+            for n_batches, (task, res) in enumerate(results, 1):
+                new = batch_rows(task, res, label)
+                store.write_batch(out_dir, new)  # first: from here on the batch survives a kill
+                rows += new
+                n_run += len(new)
+                _account(manifest["execution"], task, res)
+                write_outputs(out_dir, cfg, rows, paper, paper_src, complete=len(rows) == len(wanted))
+                bar.update(len(new))
+                bar.set_postfix(collisions=sum(int(r["collided"]) for r in rows))
+                if max_batches is not None and n_batches >= max_batches:
+                    break
+        finally:
+            bar.close()
+            if ex is not None and executor is None:
+                ex.close()
+            wall = time.perf_counter() - t_start
+            complete = len(rows) == len(wanted)
+            summary = write_outputs(out_dir, cfg, rows, paper, paper_src, complete)
+            e = manifest["execution"]
+            e["wall_s"] = round(e["wall_s"] + wall, 3)
+            e["episodes_run"] += n_run
+            e["episodes_per_s"] = round(e["episodes_run"] / e["wall_s"], 4) if e["wall_s"] > 0 else None
+            manifest["status"] = "complete" if complete else "partial"
+            store.write_manifest(out_dir, manifest)
+    return RunResult(out_dir, summary, store.sort_rows(rows, cfg.modes), complete, n_run, wall, manifest)
+
+
+def _account(e: dict, task: BatchTask, res: Mapping) -> None:
+    """Add a finished batch's compute, padded slots and compile time to the manifest's execution record."""
+    e["batch_compute_s"] = round(e["batch_compute_s"] + res["wall_s"], 3)
+    e["batch_episode_slots"] += task.batch_size
+    if res["compile_s"] > 0:
+        e["compile_s"].append(round(res["compile_s"], 2))
+
+
+def _n_workers(executor, workers: int | None, n_tasks: int) -> int:
+    if executor is not None:
+        return executor.workers
+    n = executor_lib.default_workers() if workers is None else workers
+    return min(n, max(1, n_tasks)) if n > 0 else 0  # no more processes than batches
+
+
+def now() -> str:
+    """Local time, as manifests record when a run was created."""
+    return time.strftime("%Y-%m-%dT%H:%M:%S%z")
+

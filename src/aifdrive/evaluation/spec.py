@@ -1,0 +1,116 @@
+"""What an evaluation runs: the agent (by name and overrides), the modes, the episode count, and the seed
+of every episode.
+
+Seeds. Episode i of mode m in a run with seed S uses the integer seed ``episode_seed(S, m, i)`` (a hash
+of the three; ``aifdrive run --mode m --seed <it>`` replays it) and the key ``PRNGKey(seed)``, split as
+``rollout.start`` does. Nothing else enters: the outcome does not depend on the batch an episode ran
+in, the worker, or the order. Every agent and every ablation configuration meets the same pedestrians
+(common random numbers), which sharpens comparisons between rows.
+
+The agent sees the world parameters of mode ``random`` (``agent_world``): its model never knows the mode.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+from aifdrive.world.params import MODE_NAMES, MODES, make_params
+
+SEED_RULE = "blake2b('S/mode/i')[:4] & 0x7fffffff"
+
+
+def episode_seed(seed: int, mode: str, episode: int) -> int:
+    """The integer seed of episode ``episode`` of ``mode`` in a run with ``seed`` (``SEED_RULE``)."""
+    digest = hashlib.blake2b(f"{seed}/{mode}/{episode}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
+
+
+def agent_world():
+    """The world the agent models: mode ``random``."""
+    return make_params("random")
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """An agent by name and overrides, rebuilt in each worker. ``factory(name, env, **overrides)``
+    defaults to ``agents.registry.make``; tests pass their own (a module-level function)."""
+
+    name: str
+    overrides: tuple[tuple[str, Any], ...] = ()
+    factory: Callable | None = None
+
+    @classmethod
+    def of(cls, name: str, overrides: Mapping[str, Any] | None = None, factory: Callable | None = None) -> "AgentSpec":
+        return cls(name, tuple(sorted((overrides or {}).items())), factory)
+
+    def build(self):
+        """The agent, with ``agent_world()`` as its model."""
+        if self.factory is None:
+            from aifdrive.agents import registry
+
+            return registry.make(self.name, agent_world(), **dict(self.overrides))
+        return self.factory(self.name, agent_world(), **dict(self.overrides))
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """One agent configuration, ``episodes_per_mode`` episodes of each of ``modes``, seeded by ``seed``."""
+
+    agent: AgentSpec
+    modes: tuple[str, ...] = MODES
+    episodes_per_mode: int = 120
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.episodes_per_mode < 1:
+            raise ValueError(f"episodes_per_mode must be >= 1; got {self.episodes_per_mode}")
+        if not 0 <= self.seed < 2**31:
+            raise ValueError(f"seed must be in [0, 2^31); got {self.seed}")
+        if not self.modes:
+            raise ValueError("modes must name at least one mode")
+        bad = [m for m in self.modes if m not in MODE_NAMES]
+        if bad:
+            raise ValueError(f"unknown mode {bad[0]!r}; modes are {', '.join(MODE_NAMES)} (or all)")
+
+
+# ---- the command line's spellings of a spec -----------------------------------------------------
+
+
+def parse_modes(text: str) -> tuple[str, ...]:
+    """``"all"`` -> the five behaviour modes; ``"hesitant,none"`` -> those (order kept, repeats dropped)."""
+    out: list[str] = []
+    for tok in (t.strip() for t in text.split(",")):
+        for m in MODES if tok == "all" else (tok,):
+            if m not in MODE_NAMES:
+                raise ValueError(f"unknown mode {m!r} in --modes; use all or a list of {', '.join(MODE_NAMES)}")
+            if m not in out:
+                out.append(m)
+    if not out:
+        raise ValueError("--modes is empty")
+    return tuple(out)
+
+
+def parse_value(text: str) -> Any:
+    """``"8"`` -> 8, ``"0.3"`` -> 0.3, ``"false"`` -> False; anything else stays text."""
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_set(items: Sequence[str] | None) -> dict:
+    """``["rho_h=0.1", "use_conditional_reset=false"]`` -> ``{"rho_h": 0.1, "use_conditional_reset": False}``."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set must look like KEY=VALUE; got {item!r}")
+        out[key.strip()] = parse_value(value)
+    return out
