@@ -54,6 +54,14 @@ def test_overlays_draw_and_bad_keys_are_refused(states):
         animation.render_frame(s, P, {"particle_xy": np.zeros((3, 2))})
 
 
+def test_the_overlay_goes_with_the_canvas_it_is_drawn_on(states):
+    s = _state(states, 0)
+    for goal_x_m in (41.0, 42.0, 43.0, 44.0, 46.0):  # more geometries than the world keeps canvases
+        animation.render_frame(s, P.replace(goal_x_m=goal_x_m), {"belief": 0.5})
+    assert len(animation._LAYERS) <= 4
+    np.testing.assert_array_equal(animation.render_frame(s, P), render.render_frame(s, P))
+
+
 def test_an_overlay_costs_at_most_a_few_plain_frames(states):
     """Relative, so a busy machine slows both alike: the overlay is blitted with the world's artists (a
     full redraw per frame would cost several plain frames)."""

@@ -118,7 +118,7 @@ class Canvas:
         self.truck_label = ax.text(float(p.occ_cx_m), float(p.occ_cy_m), "truck", color="white", fontsize=8,
                                    ha="center", va="center", zorder=5)  # fmt: skip
         # dynamic artists are "animated": the full draw skips them, so the static scene is drawn once and
-        # each frame only restores it and draws these on top (blitting; ~3x faster than a full redraw)
+        # each frame only restores it and draws these on top (blitting)
         self.ego = Polygon(np.zeros((4, 2)), closed=True, fc=_EGO, ec="#0d2f6e", lw=1.2, zorder=8)
         ax.add_patch(self.ego)
         (self.eye,) = ax.plot([], [], "o", color="white", ms=2.5, zorder=9)
