@@ -3,6 +3,7 @@ store (identity, refusal, lock), and the tables beside the paper."""
 
 import math
 import os
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -201,6 +202,23 @@ def test_ablation_table_layout():
     assert md.count("\n| 0.3 | 0.8 | on |") == 2 and "| 0.3 | 0.8 | off | 0 | 0 | - | - |" in md
     assert "0.095 ± 0.012 (0.095 ± 0.012)" in md
     assert tex.count(r"\midrule") == 3 and r"$\rho_H$" in tex and r"\begin{tabular}" in tex
+
+
+def test_sweep_files_hold_the_tables_and_the_orderings(tmp_path):
+    # the paper's own numbers as our summaries: every ordering holds, pooled tables come first
+    configs = sweeps.ablation_rows()
+    ablation = {label: {m: _paper_as_summary(v) for m, v in report.paper_ablation(r, b).items()}
+                for _, label, r, b, reset in configs if reset}  # fmt: skip
+    baseline = {a: {m: _paper_as_summary(v) for m, v in report.paper_baseline(a).items()} for a in registry.AGENTS}
+    md = report.write_ablation_tables(tmp_path, configs, ablation, MODES)
+    assert md.startswith("### Influence of B0 and ρ_H (All (5 modes pooled))") and md.count("### ") == 6
+    assert (tmp_path / "ablation.tex").read_text().count(r"\begin{table*}") == 6
+    assert report.write_baseline_tables(tmp_path, baseline).count("| Ours |") == 6
+    run = SimpleNamespace(rows=[{}] * 5, manifest={"status": "complete", "execution": {"wall_s": 2.0, "episodes_per_s": 2.5}})
+    totals = {"wall_s": 2.0, "episodes": 5, "compile_s": 1.0, "n_compiles": 1, "compute_s_per_episode": 0.1}
+    text = report.reproduction_md(baseline, ablation, configs, {"ablation/x": run}, wall_s=2.0, totals=totals,
+                                  estimate_s=3600.0, episodes_per_mode=1, extra={}, workers=1)  # fmt: skip
+    assert text.count("| yes |") == 3 and "| ablation/x | complete | 5 | 2 | 2.500 |" in text
 
 
 @pytest.fixture(scope="module")
