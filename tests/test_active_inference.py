@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from aifdrive.agents import active_inference, belief as belief_lib, hypotheses
+from aifdrive.agents import active_inference, belief as belief_lib, efe, hypotheses
 from aifdrive.evaluation import rollout
 from aifdrive.world import scenario
 from aifdrive.world.params import make_params
@@ -50,12 +50,11 @@ def test_injected_hypotheses_never_leak_into_the_belief(agent, first_step):
     key, obs, state, (_, new_state, info) = first_step
     # the belief the agent keeps is exactly the filter's update: planning touched nothing
     k_upd = jax.random.split(key, 4)[0]
-    expected = belief_lib.update(k_upd, state.belief, obs, agent.params.env, agent.params.belief)
+    expected = jax.jit(belief_lib.update)(k_upd, state.belief, obs, agent.params.env, agent.params.belief)
     for x, y in zip(jax.tree.leaves(new_state.belief), jax.tree.leaves(expected)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     n_injected = int(np.sum(np.asarray(info["maneuver"]) != hypotheses.NORMAL))
     assert n_injected == round(agent.params.hyp.rho_h * SMALL["n_particles"])
-    assert not hasattr(new_state.belief, "maneuver")
 
 
 def test_info_explains_the_decision(agent, first_step):
@@ -63,7 +62,8 @@ def test_info_explains_the_decision(agent, first_step):
     assert abs(float(info["presence_belief"]) - agent.params.belief.b0) < 0.05
     assert info["particles_xy"].shape == (SMALL["n_particles"], 2)
     assert info["planned_xy"].shape == (agent.params.planner.horizon, 2)
-    assert all(f"efe_{t}" in info for t in ("progress", "collision", "epistemic"))
+    assert all(info[f"efe_{t}"].shape == () for t in efe.TERMS)
+    assert float(info["efe_progress"]) > 0 and float(info["efe_epistemic"]) > 0  # the hiding place is unresolved
 
 
 @pytest.mark.parametrize(
@@ -75,12 +75,13 @@ def test_info_explains_the_decision(agent, first_step):
         (dict(b0=0.0), lambda i: float(i["presence_belief"]) == 0.0 and float(i["efe_collision"]) < 1e-3),
     ],
 )
-def test_switches_change_what_they_claim(override, check):
+def test_switches_change_what_they_claim(act, first_step, override, check):
+    # the parameters are arguments of the compiled act: rho_h and b0 reuse its compile, the static
+    # switches retrace
+    key, obs, _, (_, _, default_info) = first_step
     agent = active_inference.make(ENV, **SMALL, **override)
-    key = jax.random.PRNGKey(3)
-    obs, _ = scenario.reset(key, ENV)
-    _, _, info = jax.jit(agent.act)(key, agent.init(key, agent.params), obs, agent.params)
-    assert check(info)
+    _, _, info = act(key, agent.init(key, agent.params), obs, agent.params)
+    assert check(info) and not check(default_info)
 
 
 def test_surge_darts_out_from_hiding_speeds_up_a_walker_and_freezes_one_seen_standing():
@@ -95,6 +96,8 @@ def test_surge_darts_out_from_hiding_speeds_up_a_walker_and_freezes_one_seen_sta
 def test_unknown_or_bad_agent_parameters_are_refused():
     with pytest.raises(ValueError, match="unknown agent parameter"):
         active_inference.make(ENV, rho=0.3)
+    routed = active_inference.make_params(ENV, particles=64, policies=48, rho_h=0.1)  # aliases and groups
+    assert (routed.belief.n_particles, routed.planner.n_policies, routed.hyp.rho_h) == (64, 48, 0.1)
     with pytest.raises(ValueError, match="rho_h"):
         active_inference.make(ENV, rho_h=1.5)
     with pytest.raises(ValueError, match="b0"):
@@ -106,10 +109,12 @@ def empty_road_speeds():
     """Speed profiles on the empty road (the hiding place is empty) with B0 = 0.8 and B0 = 0, at the
     paper's M = N = 100 (caution is a property of the full-size planner)."""
     env = make_params("none")
+    agent = active_inference.make(env)
+    # b0 is a traced parameter: one compile for both
+    run = jax.jit(lambda k, params: rollout.episode(k, agent._replace(params=params), env, keep_info=False))
     out = {}
     for b0 in (0.8, 0.0):
-        agent = active_inference.make(env, b0=b0)
-        ep = jax.jit(lambda k: rollout.episode(k, agent, env, keep_info=False))(jax.random.PRNGKey(0))
+        ep = run(jax.random.PRNGKey(0), active_inference.make_params(env, b0=b0))
         out[b0] = (np.asarray(ep.state.ego_xy_m[:, 0]), np.asarray(ep.state.ego_v_mps[:, 0]), np.asarray(ep.alive))
     return out
 

@@ -4,17 +4,26 @@ import jax
 import numpy as np
 import pytest
 
-from aifdrive.agents import registry
+from aifdrive.agents import reactive, registry
 from aifdrive.evaluation import rollout
 from aifdrive.world.params import make_params
 
 SMALL = dict(n_policies=32, n_elites=4)
 
 
+@jax.jit
+def _reactive_episode(key, params, env):
+    """An episode of the reactive planner (both baselines are it, with other parameters). The agent's
+    and the world's parameters are arguments: one compile for every mode and both baselines."""
+    agent = registry.make("reactive", make_params("none"))._replace(params=params)
+    return rollout.episode(key, agent, env, max_steps=make_params("none").max_steps)
+
+
 def _episode(name, mode, seed=0, **kw):
     env = make_params(mode)
     agent = registry.make(name, env, **SMALL, **kw)
-    return jax.tree.map(np.asarray, jax.jit(lambda k: rollout.episode(k, agent, env))(jax.random.PRNGKey(seed))), env
+    assert agent.act is reactive.act and env.max_steps == make_params("none").max_steps
+    return jax.tree.map(np.asarray, _reactive_episode(jax.random.PRNGKey(seed), agent.params, env)), env
 
 
 @pytest.fixture(scope="module")

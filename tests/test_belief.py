@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from aifdrive.agents import belief as bl
+from aifdrive.agents import filtering
 from aifdrive.world import scenario
 from aifdrive.world.params import MODES, make_params
 
@@ -20,10 +21,10 @@ T_STEPS = 70
 
 
 # ----------------------------------------------------------------------------------------------------
-# Compiled once per session. Episodes step a jitted, vmapped (over N_SEEDS episodes) world step and
-# filter step from Python: a lax.scan of the same steps compiles 2-3x slower on this 2-core machine,
-# and the test time is mostly compile time. EnvParams and BeliefParams are traced arguments, so a new
-# mode or a new b0 reuses the compiled code; only static fields (N, the reset switch) recompile.
+# Compiled once per test run. Episodes step a jitted, vmapped (over N_SEEDS episodes) world step and
+# filter step from Python: the test time is mostly compile time, and a lax.scan of the same steps
+# compiles slower on a CPU. EnvParams and BeliefParams are traced arguments, so a new mode or a new
+# b0 reuses the compiled code; only static fields (N, the reset switch) recompile.
 
 
 def _filter_step(key, belief, obs, env, bp):
@@ -35,7 +36,7 @@ def _filter_step(key, belief, obs, env, bp):
         "min_eig": jnp.linalg.eigvalsh(belief.cov).min(),
         "asym": jnp.abs(belief.cov - jnp.swapaxes(belief.cov, -1, -2)).max(),
         "finite": jnp.all(jnp.isfinite(belief.log_w)) & jnp.all(jnp.isfinite(belief.mean)),
-        **diag,
+        **diag._asdict(),
     }
     return belief, summary
 
@@ -47,14 +48,15 @@ def _world_step(key, state, action, env):
 
 JIT = {
     "update": jax.jit(bl.update),
+    "update_with_info": jax.jit(bl.update_with_info),
     "correct": jax.jit(bl.correct),
     "anchors": jax.jit(bl.sample_anchors, static_argnums=1),
-    "kalman_condition": jax.jit(bl.kalman_condition),
-    "v_kalman_condition": jax.jit(jax.vmap(bl.kalman_condition, in_axes=(0, 0, None, None, None))),
-    "condition_2d": jax.jit(bl._condition_2d),
+    "kalman_condition": jax.jit(filtering.kalman_condition),
+    "v_kalman_condition": jax.jit(jax.vmap(filtering.kalman_condition, in_axes=(0, 0, None, None, None))),
+    "condition_on_position": jax.jit(filtering.condition_on_position),
     "mean_dynamics": jax.jit(bl.mean_dynamics),
     "sample_behaviour": jax.jit(bl.sample_behaviour),
-    "v_indices": jax.jit(jax.vmap(bl.systematic_indices, in_axes=(0, None))),
+    "v_indices": jax.jit(jax.vmap(filtering.systematic_indices, in_axes=(0, None))),
     "v_init": jax.jit(jax.vmap(bl.init, in_axes=(0, None, None))),  # init ignores the reset switch: pass BP
     "v_filter_step": jax.jit(jax.vmap(_filter_step, in_axes=(0, 0, 0, None, None))),
     "v_reset": jax.jit(jax.vmap(scenario.reset, in_axes=(0, None))),
@@ -143,7 +145,7 @@ def _random_spd(rng, d):
 def test_kalman_predict_matches_numpy(seed):
     rng = np.random.default_rng(seed)
     m, P, F, u, Q = rng.normal(size=4), _random_spd(rng, 4), rng.normal(size=(4, 4)), rng.normal(size=4), _random_spd(rng, 4)
-    got = bl.kalman_predict(*(jnp.asarray(a, jnp.float32) for a in (m, P, F, u, Q)))
+    got = filtering.kalman_predict(*(jnp.asarray(a, jnp.float32) for a in (m, P, F, u, Q)))
     for g, w in zip(got, _np_predict(m, P, F, u, Q)):
         np.testing.assert_allclose(np.asarray(g), w, rtol=1e-4, atol=1e-4)
 
@@ -165,7 +167,7 @@ def test_batched_position_update_equals_the_generic_one():
     y = jnp.array([0.3, -1.2], jnp.float32)
     H, R = bl.observation_matrices(BP)
     ref = JIT["v_kalman_condition"](means, covs, y, H, R)
-    got = JIT["condition_2d"](means, covs, y, R)
+    got = JIT["condition_on_position"](means, covs, y, R)
     for g, w in zip(got, ref):
         np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-4, atol=2e-5)
 
@@ -231,7 +233,7 @@ def test_systematic_resampling_is_unbiased_with_floor_or_ceil_copies():
     assert np.all(counts >= np.floor(n * w - 1e-4)) and np.all(counts <= np.ceil(n * w + 1e-4))
     assert np.all(counts.sum(1) == n)
     # a different number of draws than particles
-    idx7 = bl.systematic_resample(jax.random.PRNGKey(2), log_w, 7)
+    idx7 = filtering.systematic_resample(jax.random.PRNGKey(2), log_w, 7)
     assert idx7.shape == (7,) and int(idx7.max()) < n
 
 
@@ -319,9 +321,13 @@ def test_conditional_reset_returns_unresolved_particles_to_their_anchor():
 
 
 def test_p_exist_table():
-    z = jnp.array([1.0, 1.0, 0.0, 0.0])
-    vis = jnp.array([True, False, True, False])
-    np.testing.assert_allclose(np.asarray(bl.p_exist_detect(z, vis, BP)),
+    # z x (position in view, hidden): only a present pedestrian predicted in view is expected to be detected
+    seen, hidden = [12.0, 0.5], [12.0, -4.0]
+    b = _two_particle_belief([hidden, hidden], [seen, hidden], [1.0, 1.0])
+    b = jax.tree.map(lambda x, y: jnp.concatenate([x, y]), b, b._replace(z=jnp.zeros(2)))
+    o_p_pred, _ = bl.predicted_observation(b, jnp.array(EGO_FAR), ENV)
+    np.testing.assert_array_equal(np.asarray(o_p_pred), [True, False, False, False])
+    np.testing.assert_allclose(np.asarray(bl.p_exist_detect(o_p_pred, BP)),
                                [BP.p_detect, BP.p_false_alarm, BP.p_false_alarm, BP.p_false_alarm], rtol=1e-6)  # fmt: skip
 
 
@@ -354,6 +360,7 @@ def test_reset_keeps_presence_at_the_exact_posterior_and_without_it_belief_decay
     unresolved = hidden >= 0.9  # at least 90% of the prior's hiding places not yet seen
     assert unresolved.sum() >= 45  # 4.5 s of unresolved approach
     B_on, B_off = on["B"][:, unresolved], off["B"][:, unresolved]
+    assert on["n_reset"].max() > 0 and off["n_reset"].max() == 0
     # with reset: stays near B0, at the exact posterior of an agent that knows hidden pedestrians stay hidden
     assert B_on.min() >= 0.75
     np.testing.assert_allclose(B_on.mean(0), exact[unresolved], atol=0.015)
@@ -402,6 +409,11 @@ def test_weights_stay_normalised_finite_and_covariances_spd(run_episodes, slowin
         assert np.all(out["finite"])
         assert np.abs(out["lse"]).max() < 1e-4
         assert out["min_eig"].min() > 0 and out["asym"].max() < 1e-5
+        # the diagnostics: resampled at every detection and whenever the ESS fell below its threshold
+        seen = out["obs"][..., 6] > 0.5
+        assert np.all(out["resampled"][seen]) and np.all(out["resampled"][out["ess"] < BP.resample_ess_frac * BP.n_particles])
+        assert out["ess"].min() >= 1.0 - 1e-3 and out["ess"].max() <= BP.n_particles * (1 + 1e-4)
+        assert np.all(out["birth_share"][~seen] == 0.0)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -414,7 +426,9 @@ def test_a_detection_far_from_every_particle_locks_on_without_nan():
         Bs = []
         for t, k in enumerate(_keys(1, 4)):
             meas = (ped[0], ped[1] + 0.3 * t)
-            b = JIT["update"](k, b, _obs((0.0, 0.0), True, meas), ENV, BP)
+            b, info = JIT["update_with_info"](k, b, _obs((0.0, 0.0), True, meas), ENV, BP)
+            # no particle explains the first detection, so births take most of the mass; then they do
+            assert float(info.birth_share) > 0.5 if t == 0 else float(info.birth_share) < 0.05, (t, info)
             assert bool(jnp.all(jnp.isfinite(b.log_w))) and bool(jnp.all(jnp.isfinite(b.mean)))
             assert abs(float(jax.nn.logsumexp(b.log_w))) < 1e-4
             Bs.append(float(bl.presence_probability(b)))

@@ -67,7 +67,9 @@ def _one_candidate(speed_mps=10.0, y_m=0.0):
     return xy, v, jnp.zeros_like(v)
 
 
+@jax.jit
 def _terms(xy, v, a, ped_xy, weight, prefs):
+    """The EFE terms (M, T) of given ego rollouts; one compile per shape and per set of switches."""
     return efe.step_terms(xy, v, a, efe.pedestrian_features(ped_xy, weight, prefs, ENV), prefs, ENV)
 
 
@@ -87,10 +89,26 @@ def test_each_switch_turns_its_term_off(term):
     ped = jnp.stack([jnp.full((10,), 6.0), jnp.linspace(-4.0, 3.0, 10)], -1)[None].repeat(2, 0)
     w = jnp.array([0.5, 0.5])
     on = _terms(xy, v, a, ped, w, efe.Preferences())
-    off = _terms(xy, v, a, ped, w, efe.Preferences(**{f"use_{term}": False}))
+    off = _terms(xy, v, a, ped, w, efe.Preferences(**{efe.SWITCHES[term]: False}))
     assert float(jnp.abs(on[term]).sum()) > 0 and float(jnp.abs(off[term]).sum()) == 0
     for other in set(efe.TERMS) - {term}:
         np.testing.assert_array_equal(np.asarray(on[other]), np.asarray(off[other]))
+
+
+def test_g_is_the_signed_sum_of_the_terms_in_the_paper_order():
+    # G must be the explicit sum, bit for bit (the order of float additions is part of the result)
+    k = jax.random.split(jax.random.PRNGKey(4), 4)
+    xy = jax.random.uniform(k[0], (16, 20, 2), minval=-4.0, maxval=4.0)
+    v, a = jax.random.normal(k[1], (16, 20, 2)) + jnp.array([8.0, 0.0]), jax.random.normal(k[2], (16, 20, 2))
+    ped = jax.random.uniform(k[3], (8, 20, 2), minval=-4.0, maxval=4.0)
+    prefs = efe.Preferences()
+    explicit = lambda s: s["progress"] + s["lane"] + s["edges"] + s["comfort"] + s["collision"] - s["epistemic"]
+    terms = _terms(xy, v, a, ped, jnp.full(8, 0.1), prefs)
+    for efe_fn in (efe.expected_free_energy, jax.jit(efe.expected_free_energy, static_argnums=1)):
+        g, sums = efe_fn(terms, prefs)
+        assert all(float(jnp.abs(sums[t]).min()) > 0 for t in efe.TERMS)  # every term takes part
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(explicit(sums)))
+    assert set(efe.TERMS) == set(terms) and [t for t, sign in efe.TERMS.items() if sign < 0] == ["epistemic"]
 
 
 def test_collision_probability_is_the_same_slab_by_slab_and_whole(monkeypatch):
@@ -164,3 +182,23 @@ def test_an_eye_that_can_dip_behind_the_truck_is_refused():
 
     with pytest.raises(ValueError, match="eye_offset_y_m"):
         active_inference.make_params(make_params("none", eye_offset_y_m=-2.5))
+
+
+@pytest.fixture(scope="module")
+def plan_step_for():
+    """plan_step from (0, 0) at 10 m/s against one pedestrian standing in the lane 15 m ahead, as a
+    function of its planning weight (one compile)."""
+    ped_xy = jnp.broadcast_to(jnp.array([15.0, 0.0]), (1, PP.horizon, 2))
+    prefs = efe.Preferences(use_epistemic=False)
+    step = jax.jit(lambda w: planner.plan_step(jax.random.PRNGKey(0), jnp.zeros((PP.horizon, 2)), jnp.zeros(2),
+                                               jnp.array([10.0, 0.0]), ped_xy, w, PP, prefs, ENV))  # fmt: skip
+    return lambda weight: step(jnp.array([weight]))
+
+
+def test_plan_step_brakes_for_a_pedestrian_ahead_and_explains_the_plan(plan_step_for):
+    there, _, _ = plan_step_for(1.0)
+    absent, terms, planned_xy = plan_step_for(0.0)
+    assert float(there.actions_mps2[:5, 0].mean()) < -2.0 < float(absent.actions_mps2[:5, 0].mean())
+    assert set(terms) == set(efe.TERMS) and all(t.shape == () for t in terms.values())
+    xy, _, _ = planner.rollout_ego(jnp.zeros(2), jnp.array([10.0, 0.0]), absent.actions_mps2[None], ENV)
+    np.testing.assert_allclose(np.asarray(planned_xy), np.asarray(xy[0]), rtol=1e-6)

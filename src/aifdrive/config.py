@@ -4,6 +4,7 @@ A parameter class is a frozen dataclass registered with ``jax.tree_util.register
 Numeric fields are pytree leaves (so sweeps can vmap over them); fields marked ``static`` change
 shapes or code paths and are pytree metadata. Constructing a class from concrete Python values
 validates every field against its range and raises ``ValueError`` naming the field, before any compute.
+An agent's parameters nest several such classes; ``route_overrides`` sets a field by its name alone.
 """
 
 from __future__ import annotations
@@ -45,6 +46,23 @@ def replace(obj, **changes):
     if unknown:
         raise ValueError(f"unknown {type(obj).__name__} field(s): {', '.join(sorted(unknown))}")
     return dataclasses.replace(obj, **changes)
+
+
+# short names for the paper's knobs
+ALIASES = {"particles": "n_particles", "policies": "n_policies"}
+
+
+def route_overrides(params, groups: tuple, overrides: dict):
+    """Set each override (a field name, or one of ``ALIASES``) on the sub-parameter group of ``params``
+    (one of ``groups``, each a field of ``params``) that has a field of that name."""
+    by_group = {g: {} for g in groups}
+    for key, value in overrides.items():
+        key = ALIASES.get(key, key)
+        owner = [g for g in groups if key in {f.name for f in fields(getattr(params, g))}]
+        if not owner:
+            raise ValueError(f"unknown agent parameter {key!r}")
+        by_group[owner[0]][key] = value
+    return replace(params, **{g: replace(getattr(params, g), **kw) for g, kw in by_group.items() if kw})
 
 
 def register(cls):

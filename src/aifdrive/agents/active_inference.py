@@ -41,9 +41,6 @@ class AIFParams:
 
 config.register(AIFParams)
 
-# short names for the paper's knobs
-ALIASES = {"particles": "n_particles", "policies": "n_policies"}
-
 
 def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
     """AIFParams with any field of any sub-parameter set by its name (e.g. ``rho_h=0``, ``b0=0.2``,
@@ -51,19 +48,7 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
     env = env or EnvParams()
     if config.is_concrete(env):
         efe.check_eye_above_occluder(env)
-    return route_overrides(AIFParams(env=env), ("belief", "planner", "prefs", "hyp"), overrides)
-
-
-def route_overrides(params, groups: tuple, overrides: dict):
-    """Set each override on the sub-parameter group (a field of ``params``) that has a field of that name."""
-    by_group = {g: {} for g in groups}
-    for key, value in overrides.items():
-        key = ALIASES.get(key, key)
-        owner = [g for g in groups if key in {f.name for f in fields(getattr(params, g))}]
-        if not owner:
-            raise ValueError(f"unknown agent parameter {key!r}")
-        by_group[owner[0]][key] = value
-    return config.replace(params, **{g: config.replace(getattr(params, g), **kw) for g, kw in by_group.items() if kw})
+    return config.route_overrides(AIFParams(env=env), ("belief", "planner", "prefs", "hyp"), overrides)
 
 
 class AIFState(NamedTuple):
@@ -80,29 +65,6 @@ def init(key, params: AIFParams) -> AIFState:
     )
 
 
-def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences, env: EnvParams):
-    """cost_fn for the planner: actions (M, T, 2) -> (G (M,), discounted terms dict of (M,)).
-
-    ped_xy_m (N, T, 2) are the pedestrian hypotheses' rollouts, ped_weight (N,) their w_n z_n."""
-    peds = efe.pedestrian_features(ped_xy_m, ped_weight, prefs, env)  # once, shared by all candidates
-
-    def cost_fn(actions_mps2):
-        xy, v, a = planner.rollout_ego(ego_xy_m, ego_v_mps, actions_mps2, env)
-        terms = efe.step_terms(xy, v, a, peds, prefs, env)
-        return efe.expected_free_energy(terms, prefs)
-
-    return cost_fn
-
-
-def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp, prefs, env):
-    """Warm-started MPPI-CEM against pedestrian rollouts; returns (PlanResult, terms of the plan, planned xy (T, 2))."""
-    cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env)
-    res = planner.plan(key, planner.shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env)
-    _, terms = cost_fn(res.actions_mps2[None])
-    planned_xy, _, _ = planner.rollout_ego(ego_xy_m, ego_v_mps, res.actions_mps2[None], env)
-    return res, {k: v[0] for k, v in terms.items()}, planned_xy[0]
-
-
 def act(key, state: AIFState, obs, params: AIFParams):
     """Update the belief with ``obs`` (10,), plan, return (action (2,) [m/s^2], state, info)."""
     k_upd, k_inj, k_roll, k_plan = jax.random.split(key, 4)
@@ -114,7 +76,9 @@ def act(key, state: AIFState, obs, params: AIFParams):
     seen_now = scenario.visible(ego_xy, bel.mean[:, :2], env)
     ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env, seen_now)
     ped_weight = jnp.exp(bel.log_w) * bel.z
-    res, terms, planned_xy = plan_step(k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env)
+    res, terms, planned_xy = planner.plan_step(
+        k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env
+    )
     info = {
         "presence_belief": belief_lib.presence_probability(bel),
         "particles_xy": bel.mean[:, :2],

@@ -5,15 +5,15 @@ Each of N particles carries a discrete hypothesis — existence ``z`` in {0, 1},
 it, a Gaussian N(mean, cov) over the pedestrian's kinematics (x, y, vx, vy) kept by a Kalman filter.
 The discrete part is sampled, the continuous part is exact given it (Doucet et al. 2000).
 
-One filter step, ``update(key, belief, obs, env_params, bparams)``:
+One filter step, ``update(key, belief, obs, env_params, bparams)``, is ``predict`` then ``correct``:
 
-1. predict: sample crossing onsets / stops (hazards), Kalman-predict every particle;
-2. predicted observation o_p = z & f_v(ego, mean), occlusion resolved o_r = f_v(ego, mean) | f_v(ego, anchor);
-3. conditional reset: where o_p = 0 was observed and o_r = 0, kinematics go back to the anchor;
-4. likelihood P_exist(o_p | z, o_r') [P(x_p | s') P(o_c | s')]^o_p, in log space, with an outlier
-   component and a "birth" hypothesis so that no detection can make every weight vanish;
-5. Kalman correction of the particles that explain the detection;
-6. normalise; systematic resampling (when the ESS is low, and at every detection, when births enter).
+1. ``predict``: sample crossing onsets / stops (hazards), Kalman-predict every particle;
+2. ``predicted_observation`` o_p = z & f_v(ego, mean), occlusion resolved o_r = f_v(ego, mean) | f_v(ego, anchor);
+3. ``conditional_reset``: where o_p = 0 was observed and o_r = 0, kinematics go back to the anchor;
+4. ``log_likelihood`` P_exist(o_p | z, o_r') [P(x_p | s') P(o_c | s')]^o_p, with an outlier component, and
+   a "birth" hypothesis (``birth_log_evidence``) so that no detection can make every weight vanish;
+5. ``kalman_update`` of the particles that explain the detection;
+6. ``normalise``; ``resample`` systematically (when the ESS is low, and at every detection, when births enter).
 
 Everything is a pure function of explicit pytrees; PRNG keys are passed in. ``docs/model.md`` (section
 "Belief") gives the model, every default and the reason for it.
@@ -29,13 +29,11 @@ import jax
 import jax.numpy as jnp
 
 from aifdrive import config
+from aifdrive.agents.filtering import condition_on_position, effective_sample_size, indices_with_births, kalman_predict
 from aifdrive.config import ranged
 from aifdrive.world import geometry
 from aifdrive.world import scenario
 from aifdrive.world.params import EnvParams
-
-_LOG_2PI = math.log(2.0 * math.pi)
-_JITTER = 1e-6  # [m^2] added to the diagonal after each correction: keeps float32 covariances PD
 
 
 @dataclass(frozen=True)
@@ -122,58 +120,6 @@ class Belief(NamedTuple):
     anchor: jax.Array  # (N, 4) s_p0: the particle's hiding place (position, zero velocity)
     crossing: jax.Array  # (N,) bool: "has started to cross"
     cross_speed_mps: jax.Array  # (N,) lateral target speed if crossing (< 0: turning back); standing: the one it would start at
-
-
-# ----------------------------------------------------------------------------------------------------
-# Kalman primitives (one particle; vmapped over particles), dynamax linear_gaussian_ssm style
-
-
-def kalman_predict(mean, cov, F, u, Q):
-    """mean (D,), cov (D, D) -> N(F mean + u, F cov F^T + Q)."""
-    return F @ mean + u, F @ cov @ F.T + Q
-
-
-def kalman_condition(mean, cov, y, H, R):
-    """Condition N(mean, cov) on y = H s + v, v ~ N(0, R). Joseph form, symmetrised.
-
-    Shapes: mean (D,), cov (D, D), y (M,), H (M, D), R (M, M). Returns (mean, cov, log N(y; H mean, S)).
-    """
-    S = H @ cov @ H.T + R
-    L = jnp.linalg.cholesky(S)
-    r = y - H @ mean
-    PHt = cov @ H.T
-    K = jax.scipy.linalg.cho_solve((L, True), PHt.T).T  # P H^T S^-1
-    I_KH = jnp.eye(mean.shape[0], dtype=cov.dtype) - K @ H
-    cov_new = I_KH @ cov @ I_KH.T + K @ R @ K.T
-    cov_new = 0.5 * (cov_new + cov_new.T)
-    alpha = jax.scipy.linalg.solve_triangular(L, r, lower=True)
-    ll = -0.5 * (alpha @ alpha) - jnp.sum(jnp.log(jnp.diagonal(L))) - 0.5 * y.shape[0] * _LOG_2PI
-    return mean + K @ r, cov_new, ll
-
-
-def _condition_2d(mean, cov, y, R):
-    """``kalman_condition`` for H = [I2 0] with the 2 x 2 solve written out (fast under vmap on CPU).
-
-    Batched: mean (N, 4), cov (N, 4, 4), y (2,), R (2, 2). Returns (mean, cov, log-likelihood (N,)).
-    """
-    S = cov[:, :2, :2] + R
-    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-    S_inv = jnp.stack([jnp.stack([S[:, 1, 1], -S[:, 0, 1]], -1), jnp.stack([-S[:, 1, 0], S[:, 0, 0]], -1)], -2)
-    S_inv = S_inv / det[:, None, None]
-    r = y - mean[:, :2]
-    PHt = cov[:, :, :2]  # (N, 4, 2)
-    K = PHt @ S_inv  # (N, 4, 2)
-    KH = jnp.concatenate([K, jnp.zeros_like(K)], axis=-1)  # (N, 4, 4)
-    I_KH = jnp.eye(4, dtype=cov.dtype) - KH
-    cov_new = I_KH @ cov @ jnp.swapaxes(I_KH, -1, -2) + K @ R @ jnp.swapaxes(K, -1, -2)
-    cov_new = 0.5 * (cov_new + jnp.swapaxes(cov_new, -1, -2)) + _JITTER * jnp.eye(4, dtype=cov.dtype)
-    maha = jnp.einsum("ni,nij,nj->n", r, S_inv, r)
-    ll = -0.5 * (maha + jnp.log(det)) - _LOG_2PI
-    return mean + jnp.einsum("nij,nj->ni", K, r), cov_new, ll
-
-
-# ----------------------------------------------------------------------------------------------------
-# The model
 
 
 def transition_matrices(bparams: BeliefParams, env_params: EnvParams):
@@ -339,11 +285,11 @@ def conditional_reset(belief: Belief, o_p_obs, o_r, bparams: BeliefParams):
     ), u
 
 
-def p_exist_detect(z, vis_pred, bparams: BeliefParams):
-    """P_exist(o_p=1 | z, o_r', o_p'), (N,): p_detect where a pedestrian is predicted visible
-    (z=1, resolved, its position visible); p_false_alarm where none is (z=0, or z=1 but hidden —
-    unresolved, or anchor resolved while the current position is hidden)."""
-    return jnp.where((z > 0.5) & vis_pred, bparams.p_detect, bparams.p_false_alarm)
+def p_exist_detect(o_p_pred, bparams: BeliefParams):
+    """P_exist(o_p=1 | z, o_r', o_p'), (N,): p_detect where the particle predicts its pedestrian in
+    view (o_p' = 1: z=1 and its position visible); p_false_alarm where it does not (z=0, or z=1 but
+    hidden: unresolved, or anchor resolved while the current position is hidden)."""
+    return jnp.where(o_p_pred, bparams.p_detect, bparams.p_false_alarm)
 
 
 def _collision_log_lik(pred_collision, o_c, bparams: BeliefParams):
@@ -387,87 +333,95 @@ def _births(u, y, bparams: BeliefParams):
     )
 
 
+class CorrectionInfo(NamedTuple):
+    """Diagnostics of one correction step (scalars)."""
+
+    n_reset: jax.Array  # int: particles the conditional reset sent back to their anchor
+    ess: jax.Array  # effective sample size after reweighting, before resampling
+    birth_share: jax.Array  # posterior mass given to births (0 without a detection)
+    resampled: jax.Array  # bool
+
+
+def log_likelihood(belief: Belief, o_p_pred, ll_kf, o: Obs, env_params: EnvParams, bparams: BeliefParams):
+    """log P(o_t | s'_n) (N,) and, per particle, P(a detection is its own pedestrian, not an outlier) (N,).
+
+    No detection: log P_exist(0 | ...) = log(1 - e). A detection: z=1 -> e [(1-eps) N(x; H mean, S) +
+    eps clutter]; z=0 -> e clutter; times P(o_c | s'). ``ll_kf`` (N,) is log N(x; H mean, S)."""
+    is_z = belief.z > 0.5
+    e = p_exist_detect(o_p_pred, bparams)
+    ll_miss = jnp.log1p(-e)
+    log_clutter = jnp.log(bparams.clutter_density_per_m2)
+    ll_track = jnp.log1p(-bparams.outlier_prob) + ll_kf
+    ll_outlier = jnp.log(bparams.outlier_prob) + log_clutter
+    ll_pos_z1 = jnp.logaddexp(ll_track, ll_outlier)  # finite even when ll_kf underflows to -inf
+    ll_pos = jnp.where(is_z, ll_pos_z1, log_clutter)
+    pred_coll = is_z & _collides(belief.mean[:, :2], o.ego_xy_m, env_params)
+    ll_hit = jnp.log(e) + ll_pos + _collision_log_lik(pred_coll, o.o_c, bparams)
+    return jnp.where(o.o_p, ll_hit, ll_miss), jnp.exp(ll_track - ll_pos_z1)
+
+
+def kalman_update(belief: Belief, mean_c, cov_c, own):
+    """The particles in ``own`` (N,) bool take their conditioned moments mean_c (N, 4), cov_c (N, 4, 4)."""
+    return belief._replace(
+        mean=jnp.where(own[:, None], mean_c, belief.mean),
+        cov=jnp.where(own[:, None, None], cov_c, belief.cov),
+    )
+
+
+def normalise(belief: Belief, ll):
+    """Weights times the likelihood ll (N,), normalised: (belief, log evidence log sum_n w_n P(o | s'_n))."""
+    log_w = belief.log_w + ll
+    log_evidence = jax.nn.logsumexp(log_w)
+    return belief._replace(log_w=log_w - log_evidence), log_evidence
+
+
+def birth_log_evidence(o: Obs, env_params: EnvParams, bparams: BeliefParams):
+    """log P(o_t, birth) (scalar): a pedestrian no particle expected, with prior ``birth_prob``, its
+    position uniform at the clutter density, detected with ``p_detect``."""
+    return (jnp.log(bparams.birth_prob) + jnp.log(bparams.p_detect) + jnp.log(bparams.clutter_density_per_m2)
+            + _collision_log_lik(_collides(o.ped_xy_m, o.ego_xy_m, env_params), o.o_c, bparams))  # fmt: skip
+
+
+def resample(u0, u_birth, belief: Belief, log_own, log_birth, use_birth, y, bparams: BeliefParams) -> Belief:
+    """Systematic resampling of a normalised belief (offset u0); with births (``use_birth``, one per
+    draw in u_birth (n_b,)), born at the measurement y (2,) into the last n_b slots
+    (``filtering.indices_with_births``; log_own, log_birth: the two evidences)."""
+    n, n_b = belief.log_w.shape[0], u_birth.shape[0]
+    idx, log_w = indices_with_births(u0, belief.log_w, n_b, log_own, log_birth, use_birth)
+    res = jax.tree.map(lambda a: a[idx], belief)._replace(log_w=log_w)
+    if n_b == 0:
+        return res
+    born = _births(u_birth, y, bparams)._replace(log_w=log_w[n - n_b:])
+    return jax.tree.map(lambda a, b: a.at[n - n_b:].set(jnp.where(use_birth, b, a[n - n_b:])), res, born)
+
+
 def correct(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams) -> Belief:
     """Correction step of a predicted belief with ``obs`` (10,): reset, likelihood, Kalman, resampling."""
     return correct_with_info(key, belief, obs, env_params, bparams)[0]
 
 
 def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams):
-    """``correct`` and a dict of diagnostics (scalars): n_reset, ess (before resampling),
-    birth_share (posterior mass given to births), resampled."""
+    """``correct`` and its ``CorrectionInfo``: (Belief, CorrectionInfo)."""
     o = split_obs(obs)
     n, n_b = belief.log_w.shape[0], bparams.n_birth
     u = jax.random.uniform(key, (n + n_b + 1,))  # association (n), births (n_b), resampling offset (1)
-    is_z = belief.z > 0.5
-
-    # (1) predicted observation, (2) conditional reset, (3) predicted observation of the reset state
-    vis_mean = scenario.visible(o.ego_xy_m, belief.mean[:, :2], env_params)
-    vis_anchor = scenario.visible(o.ego_xy_m, belief.anchor[:, :2], env_params)
-    bel, was_reset = conditional_reset(belief, o.o_p, vis_mean | vis_anchor, bparams)
-    vis_pred = jnp.where(was_reset, vis_anchor, vis_mean)  # a reset particle sits on its (hidden) anchor
-    e = p_exist_detect(bel.z, vis_pred, bparams)
-
-    # (4) likelihood. No detection: P_exist(0 | ...) = 1 - e.
-    ll_miss = jnp.log1p(-e)
-    # Detection: z=1 -> e [(1-eps) N(x; H mean, S) + eps clutter]; z=0 -> e clutter; times P(o_c | s').
-    _, R = observation_matrices(bparams)
-    mean_c, cov_c, ll_kf = _condition_2d(bel.mean, bel.cov, o.ped_xy_m, R)
-    log_clutter = jnp.log(bparams.clutter_density_per_m2)
-    ll_track = jnp.log1p(-bparams.outlier_prob) + ll_kf
-    ll_outlier = jnp.log(bparams.outlier_prob) + log_clutter
-    ll_pos_z1 = jnp.logaddexp(ll_track, ll_outlier)  # finite even when ll_kf underflows to -inf
-    ll_pos = jnp.where(is_z, ll_pos_z1, log_clutter)
-    pred_coll = is_z & _collides(bel.mean[:, :2], o.ego_xy_m, env_params)
-    ll_hit = jnp.log(e) + ll_pos + _collision_log_lik(pred_coll, o.o_c, bparams)
-    ll = jnp.where(o.o_p, ll_hit, ll_miss)
-
-    # (5) Kalman correction of the z=1 particles that the sampled association (own pedestrian vs
-    # outlier) gives the detection to
-    p_own = jnp.exp(ll_track - ll_pos_z1)
-    own = o.o_p & is_z & (u[:n] < p_own)
-    bel = bel._replace(
-        mean=jnp.where(own[:, None], mean_c, bel.mean),
-        cov=jnp.where(own[:, None, None], cov_c, bel.cov),
-    )
-
-    # (6) normalise. A detection may also be a pedestrian no particle expected: the birth hypothesis,
-    # prior birth_prob, position uniform at clutter density, detected with p_detect.
-    log_w = bel.log_w + ll
-    log_own = jax.nn.logsumexp(log_w)
-    log_w = log_w - log_own
-    ess = jnp.exp(-jax.nn.logsumexp(2.0 * log_w))
+    o_p_pred, o_r = predicted_observation(belief, o.ego_xy_m, env_params)
+    # a reset particle moves to its anchor, hidden like the position it leaves (o_r = 0): o_p_pred stands
+    bel, reset = conditional_reset(belief, o.o_p, o_r, bparams)
+    mean_c, cov_c, ll_kf = condition_on_position(bel.mean, bel.cov, o.ped_xy_m, observation_matrices(bparams)[1])
+    ll, p_own = log_likelihood(bel, o_p_pred, ll_kf, o, env_params, bparams)
+    # the z=1 particles that the sampled association (own pedestrian vs outlier) gives the detection to
+    bel = kalman_update(bel, mean_c, cov_c, o.o_p & (bel.z > 0.5) & (u[:n] < p_own))
+    bel, log_own = normalise(bel, ll)
+    ess = effective_sample_size(bel.log_w)
     use_birth = o.o_p & (n_b > 0) & (bparams.birth_prob > 0)
-    log_birth = (jnp.log(bparams.birth_prob) + jnp.log(bparams.p_detect) + log_clutter
-                 + _collision_log_lik(_collides(o.ped_xy_m, o.ego_xy_m, env_params), o.o_c, bparams))  # fmt: skip
-    log_total = jnp.logaddexp(log_own, log_birth)
-    birth_share = jnp.where(use_birth, jnp.exp(log_birth - log_total), 0.0)
-
-    # systematic resampling at low ESS and at every detection; with births, they take the last n_b
-    # slots (mass birth_share) and the first N - n_b are resampled from the particles (mass 1 - share)
-    resample = (ess < bparams.resample_ess_frac * n) | o.o_p
-    idx = systematic_indices(u[-1], log_w)
-    log_w_res = jnp.full((n,), -math.log(n), jnp.float32)
-    if n_b > 0:
-        idx_part = jnp.pad(systematic_indices(u[-1], log_w, n - n_b), (0, n_b))
-        idx = jnp.where(use_birth, idx_part, idx)
-        log_w_births = jnp.concatenate([
-            jnp.full((n - n_b,), -math.log(n - n_b)) + log_own - log_total,
-            jnp.full((n_b,), -math.log(n_b)) + log_birth - log_total,
-        ])  # fmt: skip
-        log_w_res = jnp.where(use_birth, log_w_births - jax.nn.logsumexp(log_w_births), log_w_res)
-    res = jax.tree.map(lambda a: a[idx], bel)._replace(log_w=log_w_res)
-    if n_b > 0:
-        born = _births(u[n:n + n_b], o.ped_xy_m, bparams)
-        res = jax.tree.map(
-            lambda a, b: a.at[n - n_b:].set(jnp.where(_bcast(use_birth, b), b, a[n - n_b:])), res, born._replace(log_w=res.log_w[n - n_b:])
-        )
-    out = jax.tree.map(lambda r, k: jnp.where(_bcast(resample, r), r, k), res, bel._replace(log_w=log_w))
-    info = {"n_reset": jnp.sum(was_reset), "ess": ess, "birth_share": birth_share, "resampled": resample}
-    return out, info
-
-
-def _bcast(flag, a):
-    return jnp.reshape(flag, (1,) * a.ndim)
+    log_birth = birth_log_evidence(o, env_params, bparams)
+    birth_share = jnp.where(use_birth, jnp.exp(log_birth - jnp.logaddexp(log_own, log_birth)), 0.0)
+    # systematic resampling at low ESS and at every detection (births enter only then)
+    resampled = (ess < bparams.resample_ess_frac * n) | o.o_p
+    res = resample(u[-1], u[n:n + n_b], bel, log_own, log_birth, use_birth, o.ped_xy_m, bparams)
+    out = jax.tree.map(lambda r, k: jnp.where(resampled, r, k), res, bel)
+    return out, CorrectionInfo(jnp.sum(reset), ess, birth_share, resampled)
 
 
 def update(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams) -> Belief:
@@ -476,13 +430,9 @@ def update(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParam
 
 
 def update_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams):
-    """``update`` and the diagnostics of ``correct_with_info``."""
+    """``update`` and the ``CorrectionInfo`` of its correction."""
     k_pred, k_corr = jax.random.split(key)
     return correct_with_info(k_corr, predict(k_pred, belief, env_params, bparams), obs, env_params, bparams)
-
-
-# ----------------------------------------------------------------------------------------------------
-# Summaries and resampling
 
 
 def presence_probability(belief: Belief):
@@ -495,27 +445,3 @@ def pedestrian_estimate(belief: Belief):
     w = jnp.exp(belief.log_w) * belief.z
     mass = jnp.sum(w)
     return jnp.where(mass > 0, jnp.sum(w[:, None] * belief.mean, axis=0) / jnp.maximum(mass, 1e-30), 0.0)
-
-
-def effective_sample_size(log_w):
-    """1 / sum w^2 of normalised log-weights (N,)."""
-    w = jax.nn.softmax(log_w)
-    return 1.0 / jnp.sum(w**2)
-
-
-def systematic_resample(key, log_w, num: int | None = None):
-    """Systematic resampling: ``num`` (default N) indices into log_w (N,); particle j gets floor or
-    ceil of num * w_j copies, and E[copies] = num * w_j exactly. Weights need not be normalised."""
-    return systematic_indices(jax.random.uniform(key), log_w, num)
-
-
-def systematic_indices(u0, log_w, num: int | None = None):
-    """``systematic_resample`` given its one U(0, 1) offset ``u0`` (scalar)."""
-    n = log_w.shape[0]
-    num = n if num is None else num
-    w = jax.nn.softmax(log_w)
-    cdf = jnp.cumsum(w)
-    cdf = cdf / cdf[-1]
-    pos = (jnp.arange(num, dtype=cdf.dtype) + u0) / num
-    idx = jnp.searchsorted(cdf, pos, side="right", method="compare_all" if n * num <= 128 * 128 else "scan")
-    return jnp.minimum(idx, n - 1)

@@ -8,14 +8,16 @@ The preference distribution P_d factorises into named terms, each an explicit lo
 (Gaussian preferences over speed, lane position and acceleration; Bernoulli preferences over leaving
 the road and over collision). Constants of the log-densities are dropped (they do not change the
 argmin). The epistemic term is the entropy of the predicted visibility o_p, a Bernoulli with
-p = sum_n w_n z_n f_v(ego_k, s_p,k^(n)). G = sum_k gamma^k G_k. Every term has a switch so the
-paper's ablations (and ours) are one flag.
+p = sum_n w_n z_n f_v(ego_k, s_p,k^(n)). G = sum_k gamma^k G_k. ``TERMS`` lists the named terms and
+their signs in G; every term has a switch (``SWITCHES``), so the paper's ablations (and ours) are one flag.
 
 Shapes: M candidates, N particles, T horizon steps.
 """
 
 from __future__ import annotations
 
+import functools
+import operator
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -62,7 +64,11 @@ class Preferences:
 
 
 config.register(Preferences)
-TERMS = ("progress", "lane", "edges", "comfort", "collision", "epistemic")
+
+# G_k = sum of the named terms with these signs; G is summed in this order (float addition is not
+# associative, so the order is part of the result). The epistemic term is +H, so it enters with -1.
+TERMS = {"progress": +1, "lane": +1, "edges": +1, "comfort": +1, "collision": +1, "epistemic": -1}
+SWITCHES = {name: f"use_{name}" for name in TERMS}  # the Preferences field that turns each term on
 
 
 def _gauss_nll(x, mean, std):
@@ -177,8 +183,8 @@ def _collided_by_step(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvP
     A collision ends the episode: predicted o_c at step s is "collided by step s" (running max over
     steps), so a near pass costs once, however many steps it lasts, and an earlier collision costs more.
     The maxima are unrolled over the few steps. A large (S_c, M, N) block (8 MB at M = 400, N = 500)
-    goes through memory three times, so there one (M, N) slab is done at a time, in cache (25 % faster);
-    a small block is done whole, which saves the per-slab dispatch."""
+    would go through memory three times, so there one (M, N) slab is done at a time, in cache; a small
+    block is done whole, which saves the per-slab dispatch (``_BLOCK_FLOATS`` is the crossover)."""
     n_steps, m = ego_xy_m.shape[:2]
     ex, ey, px, py = ego_xy_m[..., 0], ego_xy_m[..., 1], peds.coll_x_m, peds.coll_y_m
     whole = n_steps * m * peds.weight.shape[0] <= _BLOCK_FLOATS
@@ -192,8 +198,8 @@ def _collided_by_step(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvP
     return jnp.stack([c @ peds.weight for c in collided])
 
 
-# largest (S_c, M, N) block done whole (3.2 MB of float32): the crossover measured on this project's
-# 2-core AMD EPYC (1 MB L2 per core)
+# Tuning constant: the largest (S_c, M, N) block done whole (3.2 MB of float32), the crossover between
+# the two paths as measured on a 2-core x86 CPU with 1 MB of L2 cache per core
 _BLOCK_FLOATS = 800_000
 
 
@@ -215,13 +221,9 @@ def step_terms(ego_xy_m, ego_v_mps, ego_a_mps2, peds: PedFeatures, prefs: Prefer
     # -E[log P_d(o_c)] = -(p log P(1) + (1 - p) log P(0)); log P(0) = log(1 - e^{log P(1)})
     log_p1 = prefs.collision_log_prob
     log_p0 = jnp.log1p(-jnp.exp(jnp.minimum(log_p1, -1e-6)))
-    terms["collision"] = -(p_coll * log_p1 + (1.0 - p_coll) * log_p0) if prefs.use_collision else jnp.zeros_like(p_coll)
-    terms["epistemic"] = prefs.epistemic_weight * bernoulli_entropy(p_vis) if prefs.use_epistemic else jnp.zeros_like(p_vis)
-    for name, on in (("progress", prefs.use_progress), ("lane", prefs.use_lane), ("edges", prefs.use_edges),
-                     ("comfort", prefs.use_comfort)):  # fmt: skip
-        if not on:
-            terms[name] = jnp.zeros_like(terms[name])
-    return terms
+    terms["collision"] = -(p_coll * log_p1 + (1.0 - p_coll) * log_p0)
+    terms["epistemic"] = prefs.epistemic_weight * bernoulli_entropy(p_vis)
+    return {name: terms[name] if getattr(prefs, SWITCHES[name]) else jnp.zeros_like(terms[name]) for name in TERMS}
 
 
 def expected_free_energy(terms: dict, prefs: Preferences):
@@ -229,7 +231,9 @@ def expected_free_energy(terms: dict, prefs: Preferences):
     horizon = next(iter(terms.values())).shape[-1]
     disc = prefs.discount ** jnp.arange(horizon, dtype=jnp.float32)
     sums = {k: v @ disc for k, v in terms.items()}
-    g = sums["progress"] + sums["lane"] + sums["edges"] + sums["comfort"] + sums["collision"] - sums["epistemic"]
-    return g, sums
+    return signed_sum(sums), sums
 
 
+def signed_sum(sums: dict):
+    """sum of sign * term over ``TERMS``, added left to right in ``TERMS`` order. sums: name -> (M,)."""
+    return functools.reduce(operator.add, (sums[name] if sign > 0 else -sums[name] for name, sign in TERMS.items()))

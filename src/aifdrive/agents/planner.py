@@ -1,10 +1,13 @@
 """MPPI-CEM: sample M action sequences K times, refitting a Gaussian to the elites after each of the
 first K - 1, then take the MPPI average of the K-th set with weights exp(-G / lambda) (paper 3.5).
 
-The planner knows nothing of pedestrians: it minimises any ``cost_fn(actions (M, T, 2)) -> (G (M,), aux)``.
+The generic ``plan`` knows nothing of pedestrians: it minimises any ``cost_fn(actions (M, T, 2)) -> G (M,)``.
 Sequences are perturbed with noise drawn at knots every ``knot_every`` steps and interpolated linearly
 (smooth, low-dimensional exploration), around a mean warm-started from the previous plan shifted by one step.
 Candidates are clipped to the ego's acceleration limits before they are scored, so the plan is feasible.
+
+``plan_step`` is the planning step the planning agents share (active inference, reactive, rule-based):
+``plan`` with the expected free energy (``efe``) of the ego's rollouts against given pedestrian rollouts.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from aifdrive import config
+from aifdrive.agents import efe
 from aifdrive.config import ranged
 from aifdrive.world.params import EnvParams
 from aifdrive.world.scenario import clip_action, ego_step
@@ -76,7 +80,7 @@ def smooth_noise(key, m: int, horizon: int, knot_every: int):
     """Standard normal noise (m, T, 2) drawn at knots and linearly interpolated between them.
 
     Antithetic: the second half of the sequences mirrors the first (noise -eps beside +eps), a standard
-    MPPI variance reduction that also halves the draws (the PRNG is a fifth of a planning step on the CPU).
+    MPPI variance reduction that also halves the draws (random draws are a sizeable share of a planning step).
     """
     n_knots = -(-horizon // knot_every) + 1
     half = jax.random.normal(key, (-(-m // 2), n_knots, 2))
@@ -139,3 +143,30 @@ def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams) -> PlanResu
     w = jax.nn.softmax(-(cost - cost.min()) / pp.temperature)
     actions = clip_action(jnp.einsum("m,mtc->tc", w, cand), env)
     return PlanResult(actions_mps2=actions, cost=cost.min(), std_mps2=std, weights=w)
+
+
+def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences, env: EnvParams):
+    """cost_fn for ``plan``: actions (M, T, 2) -> (G (M,), discounted terms dict of (M,)).
+
+    ego_xy_m, ego_v_mps (2,) the ego now; ped_xy_m (N, T, 2) the pedestrian hypotheses' rollouts,
+    ped_weight (N,) their w_n z_n."""
+    peds = efe.pedestrian_features(ped_xy_m, ped_weight, prefs, env)  # once, shared by all candidates
+
+    def cost_fn(actions_mps2):
+        xy, v, a = rollout_ego(ego_xy_m, ego_v_mps, actions_mps2, env)
+        terms = efe.step_terms(xy, v, a, peds, prefs, env)
+        return efe.expected_free_energy(terms, prefs)
+
+    return cost_fn
+
+
+def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp: PlannerParams,
+              prefs: efe.Preferences, env: EnvParams):  # fmt: skip
+    """Warm-started MPPI-CEM against pedestrian rollouts, scored by the EFE. prev_plan_mps2 (T, 2).
+
+    Returns (PlanResult, the plan's discounted terms dict of (), planned ego xy (T, 2))."""
+    cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env)
+    res = plan(key, shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env)
+    _, terms = cost_fn(res.actions_mps2[None])
+    planned_xy, _, _ = rollout_ego(ego_xy_m, ego_v_mps, res.actions_mps2[None], env)
+    return res, {k: v[0] for k, v in terms.items()}, planned_xy[0]

@@ -16,7 +16,6 @@ import jax.numpy as jnp
 
 from aifdrive import config
 from aifdrive.agents import efe, planner
-from aifdrive.agents.active_inference import plan_step, route_overrides
 from aifdrive.agents.base import Agent
 from aifdrive.config import ranged
 from aifdrive.world.params import EnvParams
@@ -54,7 +53,7 @@ config.register(ReactiveParams)
 
 
 def make_params(env: EnvParams | None = None, **overrides) -> ReactiveParams:
-    return route_overrides(ReactiveParams(env=env or EnvParams()), ("planner", "prefs", "track"), overrides)
+    return config.route_overrides(ReactiveParams(env=env or EnvParams()), ("planner", "prefs", "track"), overrides)
 
 
 class ReactiveState(NamedTuple):
@@ -94,7 +93,9 @@ def act(key, state: ReactiveState, obs, params: ReactiveParams):
     t_s = env.dt_s * jnp.arange(1, pp.horizon + 1, dtype=jnp.float32)
     ped_xy = (xy[None] + vel[None] * t_s[:, None])[None]  # (1, T, 2)
     ped_weight = jnp.where(visible, 1.0, 0.0)[None]
-    res, terms, planned_xy = plan_step(key, state.plan_mps2, obs[0:2], obs[2:4], ped_xy, ped_weight, pp, params.prefs, env)
+    res, terms, planned_xy = planner.plan_step(
+        key, state.plan_mps2, obs[0:2], obs[2:4], ped_xy, ped_weight, pp, params.prefs, env
+    )
     action = res.actions_mps2[0]
     # rule-based: never faster than the zone cap at the next position (the rule overrides the plan)
     cap = zone_speed_cap(obs[0] + obs[2] * env.dt_s, params)
