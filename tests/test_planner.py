@@ -1,11 +1,13 @@
 """MPPI-CEM on toy costs; EFE terms and their switches."""
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from aifdrive.agents import efe, planner
+from aifdrive.agents import active_inference, efe, planner
 from aifdrive.world.params import make_params
 
 ENV = make_params("none")
@@ -68,9 +70,9 @@ def _one_candidate(speed_mps=10.0, y_m=0.0):
 
 
 @jax.jit
-def _terms(xy, v, a, ped_xy, weight, prefs):
+def _terms(xy, v, a, ped_xy, weight, prefs, seen_now=None):
     """The EFE terms (M, T) of given ego rollouts; one compile per shape and per set of switches."""
-    return efe.step_terms(xy, v, a, efe.pedestrian_features(ped_xy, weight, prefs, ENV), prefs, ENV)
+    return efe.step_terms(xy, v, a, efe.pedestrian_features(ped_xy, weight, prefs, ENV, seen_now), prefs, ENV)
 
 
 def test_collision_term_counts_only_present_pedestrians():
@@ -87,9 +89,13 @@ def test_each_switch_turns_its_term_off(term):
     xy, v, a = _one_candidate(speed_mps=4.0, y_m=4.2)  # slow, off-lane, at the left edge
     a = a + 1.0
     ped = jnp.stack([jnp.full((10,), 6.0), jnp.linspace(-4.0, 3.0, 10)], -1)[None].repeat(2, 0)
+    if term == "contingency":  # a hidden pedestrian standing in the lane ahead, seen in time to brake for
+        xy, v, a = _one_candidate(speed_mps=4.0)
+        ped = jnp.broadcast_to(jnp.array([10.5, 0.0]), (2, 10, 2))
     w = jnp.array([0.5, 0.5])
-    on = _terms(xy, v, a, ped, w, efe.Preferences())
-    off = _terms(xy, v, a, ped, w, efe.Preferences(**{efe.SWITCHES[term]: False}))
+    hidden_now = jnp.array([False, False])  # so that a later sighting tells them apart
+    on = _terms(xy, v, a, ped, w, efe.Preferences(), hidden_now)
+    off = _terms(xy, v, a, ped, w, efe.Preferences(**{efe.SWITCHES[term]: False}), hidden_now)
     assert float(jnp.abs(on[term]).sum()) > 0 and float(jnp.abs(off[term]).sum()) == 0
     for other in set(efe.TERMS) - {term}:
         np.testing.assert_array_equal(np.asarray(on[other]), np.asarray(off[other]))
@@ -102,11 +108,14 @@ def test_g_is_the_signed_sum_of_the_terms_in_the_paper_order():
     v, a = jax.random.normal(k[1], (16, 20, 2)) + jnp.array([8.0, 0.0]), jax.random.normal(k[2], (16, 20, 2))
     ped = jax.random.uniform(k[3], (8, 20, 2), minval=-4.0, maxval=4.0)
     prefs = efe.Preferences()
-    explicit = lambda s: s["progress"] + s["lane"] + s["edges"] + s["comfort"] + s["collision"] - s["epistemic"]
-    terms = _terms(xy, v, a, ped, jnp.full(8, 0.1), prefs)
+    explicit = lambda s: (s["progress"] + s["lane"] + s["edges"] + s["comfort"] + s["collision"] + s["contingency"]
+                          - s["epistemic"])  # fmt: skip
+    terms = _terms(xy, v, a, ped, jnp.full(8, 0.1), prefs, jnp.zeros(8, bool))  # hidden now: sightings tell apart
     for efe_fn in (efe.expected_free_energy, jax.jit(efe.expected_free_energy, static_argnums=1)):
         g, sums = efe_fn(terms, prefs)
-        assert all(float(jnp.abs(sums[t]).min()) > 0 for t in efe.TERMS)  # every term takes part
+        assert all(float(jnp.abs(sums[t]).min()) > 0 for t in efe.TERMS if t != "contingency")  # every term takes part
+        assert float(jnp.abs(sums["contingency"]).max()) > 0
+        assert float(sums["contingency"].max()) <= 0.0  # reacting is taken only where it saves
         np.testing.assert_array_equal(np.asarray(g), np.asarray(explicit(sums)))
     assert set(efe.TERMS) == set(terms) and [t for t, sign in efe.TERMS.items() if sign < 0] == ["epistemic"]
 
@@ -202,3 +211,44 @@ def test_plan_step_brakes_for_a_pedestrian_ahead_and_explains_the_plan(plan_step
     assert set(terms) == set(efe.TERMS) and all(t.shape == () for t in terms.values())
     xy, _, _ = planner.rollout_ego(jnp.zeros(2), jnp.array([10.0, 0.0]), absent.actions_mps2[None], ENV)
     np.testing.assert_allclose(np.asarray(planned_xy), np.asarray(xy[0]), rtol=1e-6)
+
+
+def test_observation_aware_off_is_the_open_loop_planner_bit_for_bit():
+    """observation_aware=False is the paper's open-loop algorithm: the actions of the planner before the
+    observation-aware term existed (tests/data/open_loop_actions.npz, 40 steps of a sudden-stop episode)."""
+    ref = np.load(Path(__file__).parent / "data" / "open_loop_actions.npz")
+    agent = active_inference.make(make_params("random"), observation_aware=False)
+    act = jax.jit(agent.act)
+    key = jax.random.PRNGKey(7)
+    st = agent.init(key, agent.params)
+    for t, obs in enumerate(ref["obs"]):
+        k_act, _ = jax.random.split(jax.random.fold_in(key, t))
+        a, st, _ = act(k_act, st, jnp.asarray(obs), agent.params)
+        np.testing.assert_array_equal(np.asarray(a), ref["actions_mps2"][t])
+
+
+def test_a_hidden_pedestrian_seen_in_time_to_stop_for_costs_less_than_one_seen_too_late():
+    """The same candidate (6 m/s down the lane) and a pedestrian who ends up standing in the lane at x = 14 m:
+    stepping out early (seen at once, room to brake) or late (seen when the car can no longer stop). Open loop
+    both cost the same (the car drives into it either way); observation-aware, the early one costs less, because
+    the car will brake once it sees it."""
+    n_t = 40
+    t = jnp.arange(1, n_t + 1) * ENV.dt_s
+    xy = jnp.stack([-2.0 + 6.0 * t, jnp.zeros(n_t)], -1)[None]
+    v = jnp.broadcast_to(jnp.array([6.0, 0.0]), (1, n_t, 2))
+    a = jnp.zeros_like(v)
+
+    def standing_in_lane_from(t_out_s):  # behind the truck's far corner, then in the lane (hidden before)
+        y = jnp.where(t < t_out_s, -4.0, 0.0)
+        return jnp.stack([jnp.full(n_t, 14.0), y], -1)[None]
+
+    cost = {}
+    for oa in (False, True):
+        prefs = efe.Preferences(observation_aware=oa)
+        for name, t_out in (("early", 0.3), ("late", 1.9)):
+            terms = _terms(xy, v, a, standing_in_lane_from(t_out), jnp.ones(1), prefs, jnp.zeros(1, bool))
+            _, sums = efe.expected_free_energy(terms, prefs)
+            cost[oa, name] = float(sums["collision"][0] + sums["contingency"][0])
+    assert cost[False, "early"] == pytest.approx(cost[False, "late"], rel=0.05)  # open loop: the same risk
+    assert cost[True, "early"] < 0.5 * cost[True, "late"]  # seen in time: the reaction avoids most of it
+    assert cost[True, "late"] == pytest.approx(cost[False, "late"], rel=0.2)  # seen too late: no help

@@ -77,7 +77,8 @@ def act(key, state: AIFState, obs, params: AIFParams):
     ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env, seen_now)
     ped_weight = jnp.exp(bel.log_w) * bel.z
     res, terms, planned_xy = planner.plan_step(
-        k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env
+        k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env, seen_now,
+        maneuver == hypotheses.NORMAL,
     )
     info = {
         "presence_belief": belief_lib.presence_probability(bel),

@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from aifdrive import config
 from aifdrive.config import ranged
@@ -57,6 +58,11 @@ class Preferences:
     use_comfort: bool = ranged(True, static=True)
     use_collision: bool = ranged(True, static=True)
     use_epistemic: bool = ranged(True, static=True)
+    observation_aware: bool = ranged(True, static=True,
+                                     doc="score each hypothesis's risk on the reaction the ego will have once it sees it (contingency EFE); False: the paper's open loop")
+    reaction_delay_steps: int = ranged(3, 0, 100, static=True, doc="steps from seeing a hypothesis to the start of the reaction")
+    reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
+                                  doc="a pedestrian in view shows a hypothesis once it strays this far from the expected path")
 
     def __post_init__(self):
         if config.is_concrete(self):
@@ -67,8 +73,10 @@ config.register(Preferences)
 
 # G_k = sum of the named terms with these signs; G is summed in this order (float addition is not
 # associative, so the order is part of the result). The epistemic term is +H, so it enters with -1.
-TERMS = {"progress": +1, "lane": +1, "edges": +1, "comfort": +1, "collision": +1, "epistemic": -1}
-SWITCHES = {name: f"use_{name}" for name in TERMS}  # the Preferences field that turns each term on
+# "contingency" (observation-aware planning) is <= 0: what being able to react to an observation saves.
+TERMS = {"progress": +1, "lane": +1, "edges": +1, "comfort": +1, "collision": +1, "contingency": +1, "epistemic": -1}
+# the Preferences field that turns each term on
+SWITCHES = {**{name: f"use_{name}" for name in TERMS}, "contingency": "observation_aware"}
 
 
 def _gauss_nll(x, mean, std):
@@ -111,22 +119,41 @@ class PedFeatures(NamedTuple):
     vis_xy_m: jax.Array  # (S_v, N, 2) positions at the visibility steps
     vis_k_min: jax.Array  # (S_v, N) shadow slopes (geometry.shadow_slopes)
     vis_k_max: jax.Array
+    coll_k_min: jax.Array | None = None  # (S_c, N) shadow slopes at the collision steps (observation-aware only)
+    coll_k_max: jax.Array | None = None
+    revealable: jax.Array | None = None  # (S_c, N) bool: seeing the particle there tells it apart from the expected
 
 
-def strided_steps(horizon: int, stride: int):
-    """The last step of each block of ``stride`` steps; the block's value is taken there. (ceil(T/stride),)"""
-    return jnp.minimum(jnp.arange(stride - 1, horizon + stride - 1, stride), horizon - 1)
+def strided_steps(horizon: int, stride: int) -> np.ndarray:
+    """The last step of each block of ``stride`` steps; the block's value is taken there. (ceil(T/stride),) ints."""
+    return np.minimum(np.arange(stride - 1, horizon + stride - 1, stride), horizon - 1)
 
 
-def pedestrian_features(ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams) -> PedFeatures:
-    """ped_xy_m (N, T, 2) rollouts of the planning particles, ped_weight (N,) their w_n z_n."""
+def pedestrian_features(ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams, seen_now=None,
+                        expected=None) -> PedFeatures:  # fmt: skip
+    """ped_xy_m (N, T, 2) rollouts of the planning particles, ped_weight (N,) their w_n z_n.
+
+    Observation-aware only: ``seen_now`` (N,) bool, the particle's position is in view now; ``expected`` (N,)
+    bool, its rollout is the belief's expectation (not an injected maneuver); both default to all True. A hidden particle is told apart
+    the moment it is seen; one in view once its path strays ``reveal_dist_m`` from the weighted mean path of
+    the expected particles in view (what the ego expects to observe)."""
     horizon = ped_xy_m.shape[1]
     coll = jnp.swapaxes(ped_xy_m[:, strided_steps(horizon, prefs.ped_term_stride)], 0, 1)
     vis = jnp.swapaxes(ped_xy_m[:, strided_steps(horizon, prefs.epistemic_stride)], 0, 1)
     c, s = occluder(env)
     lo, hi = geometry.box_bounds(c, s)
     k_min, k_max = geometry.shadow_slopes(vis, lo, hi)
-    return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max)
+    if not prefs.observation_aware:
+        return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max)
+    ck_min, ck_max = geometry.shadow_slopes(coll, lo, hi)
+    n = ped_weight.shape[0]
+    seen_now = jnp.ones((n,), bool) if seen_now is None else seen_now
+    expected = jnp.ones((n,), bool) if expected is None else expected
+    ref_w = ped_weight * seen_now * expected
+    ref_y = (coll[..., 1] @ ref_w) / jnp.maximum(ref_w.sum(), 1e-12)  # (S_c,)
+    strays = jnp.abs(coll[..., 1] - ref_y[:, None]) > prefs.reveal_dist_m
+    revealable = ~seen_now[None] | strays
+    return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max, ck_min, ck_max, revealable)
 
 
 def check_eye_above_occluder(env: EnvParams) -> None:
@@ -145,8 +172,13 @@ def soft_collision(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: 
     """Predicted o_c in [0, 1] for every (candidate, particle): 1 within the collision distance of the
     footprint, ramping to 0 at ``safety_margin_m`` further out (a smooth surrogate the sampler can climb).
     ego (..., M), ped (..., N) -> (..., M, N)."""
-    dx = jnp.maximum(jnp.abs(ped_x_m[..., None, :] - ego_x_m[..., None]) - 0.5 * env.ego_length_m, 0.0)
-    dy = jnp.maximum(jnp.abs(ped_y_m[..., None, :] - ego_y_m[..., None]) - 0.5 * env.ego_width_m, 0.0)
+    return soft_collision_pairs(ego_x_m[..., None], ego_y_m[..., None], ped_x_m[..., None, :], ped_y_m[..., None, :], prefs, env)
+
+
+def soft_collision_pairs(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: EnvParams):
+    """``soft_collision`` of ego and pedestrian coordinates that broadcast against each other."""
+    dx = jnp.maximum(jnp.abs(ped_x_m - ego_x_m) - 0.5 * env.ego_length_m, 0.0)
+    dy = jnp.maximum(jnp.abs(ped_y_m - ego_y_m) - 0.5 * env.ego_width_m, 0.0)
     dist = jnp.sqrt(dx * dx + dy * dy)
     return jnp.clip((env.collision_dist_m + prefs.safety_margin_m - dist) / jnp.maximum(prefs.safety_margin_m, 1e-3), 0.0, 1.0)
 
@@ -177,6 +209,25 @@ def pedestrian_probabilities(ego_xy_m, peds: PedFeatures, prefs: Preferences, en
     return p_coll, p_vis
 
 
+def observation_aware_probabilities(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences, env: EnvParams):
+    """``pedestrian_probabilities`` and the contingency (``contingent_terms``): P(o_c), P(o_p) (M, T) and the
+    contingency (M,). The visibility at the collision steps serves the epistemic term too wherever its steps
+    are among them."""
+    horizon = ego_xy_m.shape[1]
+    full = lambda x, k: jnp.repeat(x.T, k, axis=-1)[:, :horizon]
+    p_blocks, contingency, vis_blocks = contingent_terms(ego_xy_m, ego_v_mps, peds, prefs, env)
+    p_vis = jnp.zeros(ego_xy_m.shape[:2])
+    if prefs.use_epistemic:
+        c_steps = list(strided_steps(horizon, prefs.ped_term_stride))
+        v_steps = strided_steps(horizon, prefs.epistemic_stride)
+        if all(k in c_steps for k in v_steps):
+            pv = vis_blocks[np.array([c_steps.index(k) for k in v_steps])]
+        else:
+            pv = jnp.where(visibility(jnp.swapaxes(ego_xy_m[:, v_steps], 0, 1), peds, env), peds.weight, 0.0).sum(-1)
+        p_vis = full(pv, prefs.epistemic_stride)
+    return full(p_blocks, prefs.ped_term_stride), p_vis, contingency
+
+
 def _collided_by_step(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvParams):
     """sum_n w_n max_{s' <= s} o_c(s', m, n), (S_c, M) from ego (S_c, M, 2).
 
@@ -203,6 +254,101 @@ def _collided_by_step(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvP
 _BLOCK_FLOATS = 800_000
 
 
+def _block_discounts(horizon: int, stride: int, discount):
+    """D_s = sum of gamma^k over the steps k of block s, (S_c,): a block's value stands for each of its steps."""
+    disc = discount ** jnp.arange(horizon, dtype=jnp.float32)
+    return jnp.stack([disc[s : s + stride].sum() for s in range(0, horizon, stride)])
+
+
+def reaction_comfort(ego_v_mps, starts: np.ndarray, prefs: Preferences, env: EnvParams):
+    """Discounted comfort cost (M, B) of the reaction (the strongest brake until the ego stands) starting at
+    each step of ``starts`` (B,) (1 <= t_b <= T - 1), from the plan's speed there. ego_v (M, T, 2)."""
+    decel = -env.ego_accel_lon_min_mps2
+    n_brake = jnp.ceil(ego_v_mps[:, starts - 1, 0] / (decel * env.dt_s))
+    disc = prefs.discount ** jnp.asarray(starts, jnp.float32)
+    geometric = (1.0 - prefs.discount**n_brake) / jnp.maximum(1.0 - prefs.discount, 1e-6)
+    return _gauss_nll(decel, 0.0, prefs.accel_lon_std_mps2) * disc * geometric
+
+
+def braked_position(x0_m, y0_m, vx0_mps, vy0_mps, n_steps, env: EnvParams):
+    """Ego position after ``n_steps`` (>= 0) steps of the strongest brake with no lateral acceleration, from
+    (x0, y0) at (vx0, vy0): the world's semi-implicit Euler (``scenario.ego_step``) in closed form. Step i
+    moves vx_i = max(vx0 - a dt i, 0) along the road and min(|vy0|, vx_i tan(heading max)) across (the lateral
+    speed held until the heading limit takes it down with the speed; the footprint stops at a road edge).
+    Shapes broadcast."""
+    dt, decel = env.dt_s, -env.ego_accel_lon_min_mps2
+    tan_h = jnp.tan(env.ego_heading_max_rad)
+    n_stop = jnp.floor(vx0_mps / (decel * dt))
+    j = jnp.clip(n_steps, 0.0, n_stop)
+    lon = lambda q: q * vx0_mps - decel * dt * 0.5 * q * (q + 1.0)  # sum of vx_i over i = 1..q
+    speed_y = jnp.abs(vy0_mps)
+    held = jnp.clip(jnp.floor((vx0_mps - speed_y / jnp.maximum(tan_h, 1e-9)) / (decel * dt)), 0.0, j)  # steps at |vy0|
+    lat = held * speed_y + tan_h * (lon(j) - lon(held))
+    half_w = 0.5 * env.ego_width_m
+    y = jnp.clip(y0_m + jnp.sign(vy0_mps) * dt * lat, env.road_right_edge_y_m + half_w, env.road_left_edge_y_m - half_w)
+    return x0_m + dt * lon(j), y
+
+
+def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences, env: EnvParams):
+    """Observation-aware collision risk, one (M, N) slab per collision step s (in cache at any size).
+
+    For every (candidate m, particle n), the first collision step at which the ego on m would see the particle
+    tell its hypothesis apart (``peds.revealable`` and in view from m's eye) starts a reaction
+    ``reaction_delay_steps`` later: the strongest brake, lateral motion held. From the first collision step
+    after that, the ego is taken to stand where the reaction stops it (conservative: it gets there a little
+    later). The ego then takes whichever is cheaper for that particle: going on with the plan, or the reaction
+    (its collision risk plus its comfort cost). A particle never told apart is scored on the plan (open loop).
+
+    Returns the open-loop P(o_c) (S_c, M) (as ``_collided_by_step``), the contingency (M,): sum_n w_n of
+    min(0, cost of reacting - cost of going on) in nats (<= 0: what being able to react saves, comfort
+    included), and the visibility sum_n w_n f_v (S_c, M) at the collision steps (for the epistemic term).
+    ego (M, T, 2)."""
+    m, horizon = ego_xy_m.shape[:2]
+    n = peds.weight.shape[0]
+    stride, delay = prefs.ped_term_stride, prefs.reaction_delay_steps
+    steps = strided_steps(horizon, stride)  # (S,)
+    n_s = len(steps)
+    starts = steps + delay
+    n_b = int(np.sum(starts <= horizon - 1))  # reveals whose reaction starts within the horizon
+    react_starts = np.maximum(starts[: max(n_b, 1)], 1)
+    comfort = reaction_comfort(ego_v_mps, react_starts, prefs, env)  # (M, B)
+    d = _block_discounts(horizon, stride, prefs.discount)
+    ego = ego_xy_m[:, steps]  # (M, S, 2)
+    eye = pedestrian.eye_xy(ego, env)
+    w = peds.weight
+    zeros = jnp.zeros((m, n))
+    t_react = jnp.full((m, n), horizon, jnp.int32)  # first step of the reaction; T: none
+    x0, y0, vx0, vy0, cost_react = zeros, zeros, zeros, zeros, zeros
+    p_nom, p_vis = [], []
+    for s in range(n_s):
+        ex, ey = ego[:, s, 0][:, None], ego[:, s, 1][:, None]
+        px, py = peds.coll_x_m[s][None], peds.coll_y_m[s][None]
+        seen = ~geometry.hidden_by_slopes(eye[:, s, None], jnp.stack([px, py], -1), peds.coll_k_min[s], peds.coll_k_max[s])
+        p_vis.append(jnp.where(seen, w, 0.0).sum(-1))
+        if s < n_b:  # a reveal here starts a reaction at react_starts[s]; keep where it starts from
+            new = seen & peds.revealable[s][None] & (t_react == horizon)
+            i = react_starts[s] - 1
+            t_react = jnp.where(new, react_starts[s], t_react)
+            x0 = jnp.where(new, ego_xy_m[:, i, 0][:, None], x0)
+            y0 = jnp.where(new, ego_xy_m[:, i, 1][:, None], y0)
+            vx0 = jnp.where(new, ego_v_mps[:, i, 0][:, None], vx0)
+            vy0 = jnp.where(new, ego_v_mps[:, i, 1][:, None], vy0)
+            cost_react = jnp.where(new, comfort[:, s][:, None], cost_react)
+        oc = soft_collision_pairs(ex, ey, px, py, prefs, env)
+        lag = (steps[s] + 1 - t_react).astype(jnp.float32)  # brake steps taken by step k_s
+        bx, by = braked_position(x0, y0, vx0, vy0, lag, env)
+        oc_br = jnp.where(lag >= 1, soft_collision_pairs(bx, by, px, py, prefs, env), oc)
+        cm_nom = oc if s == 0 else jnp.maximum(cm_nom, oc)
+        cm_br = oc_br if s == 0 else jnp.maximum(cm_br, oc_br)
+        p_nom.append(cm_nom @ w)
+        gap = d[s] * (cm_br - cm_nom)
+        extra = gap if s == 0 else extra + gap
+    log_p1 = prefs.collision_log_prob
+    per_oc = jnp.log1p(-jnp.exp(jnp.minimum(log_p1, -1e-6))) - log_p1  # nats per unit of discounted o_c
+    saving = jnp.minimum(per_oc * extra + cost_react, 0.0)  # (M, N): 0 where going on is cheaper
+    return jnp.stack(p_nom), saving @ w, jnp.stack(p_vis)
+
+
 def bernoulli_entropy(p):
     """H[Bernoulli(p)] in nats, safe at 0 and 1."""
     p = jnp.clip(p, 1e-7, 1.0 - 1e-7)
@@ -217,7 +363,12 @@ def step_terms(ego_xy_m, ego_v_mps, ego_a_mps2, peds: PedFeatures, prefs: Prefer
     returned as +H (it enters G with a minus sign).
     """
     terms = ego_terms(ego_xy_m, ego_v_mps, ego_a_mps2, prefs, env)
-    p_coll, p_vis = pedestrian_probabilities(ego_xy_m, peds, prefs, env)
+    if prefs.use_collision and prefs.observation_aware:
+        p_coll, p_vis, saving = observation_aware_probabilities(ego_xy_m, ego_v_mps, peds, prefs, env)
+        terms["contingency"] = jnp.zeros_like(p_coll).at[:, 0].set(saving)  # its discounted sum, at step 0
+    else:
+        p_coll, p_vis = pedestrian_probabilities(ego_xy_m, peds, prefs, env)
+        terms["contingency"] = jnp.zeros_like(p_coll)
     # -E[log P_d(o_c)] = -(p log P(1) + (1 - p) log P(0)); log P(0) = log(1 - e^{log P(1)})
     log_p1 = prefs.collision_log_prob
     log_p0 = jnp.log1p(-jnp.exp(jnp.minimum(log_p1, -1e-6)))

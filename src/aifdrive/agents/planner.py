@@ -145,12 +145,14 @@ def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams) -> PlanResu
     return PlanResult(actions_mps2=actions, cost=cost.min(), std_mps2=std, weights=w)
 
 
-def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences, env: EnvParams):
+def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences, env: EnvParams, seen_now=None,
+               expected=None):  # fmt: skip
     """cost_fn for ``plan``: actions (M, T, 2) -> (G (M,), discounted terms dict of (M,)).
 
     ego_xy_m, ego_v_mps (2,) the ego now; ped_xy_m (N, T, 2) the pedestrian hypotheses' rollouts,
-    ped_weight (N,) their w_n z_n."""
-    peds = efe.pedestrian_features(ped_xy_m, ped_weight, prefs, env)  # once, shared by all candidates
+    ped_weight (N,) their w_n z_n; seen_now, expected (N,) bool, for observation-aware planning
+    (``efe.pedestrian_features``)."""
+    peds = efe.pedestrian_features(ped_xy_m, ped_weight, prefs, env, seen_now, expected)  # once, shared by all candidates
 
     def cost_fn(actions_mps2):
         xy, v, a = rollout_ego(ego_xy_m, ego_v_mps, actions_mps2, env)
@@ -161,11 +163,11 @@ def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences
 
 
 def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp: PlannerParams,
-              prefs: efe.Preferences, env: EnvParams):  # fmt: skip
+              prefs: efe.Preferences, env: EnvParams, seen_now=None, expected=None):  # fmt: skip
     """Warm-started MPPI-CEM against pedestrian rollouts, scored by the EFE. prev_plan_mps2 (T, 2).
 
     Returns (PlanResult, the plan's discounted terms dict of (), planned ego xy (T, 2))."""
-    cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env)
+    cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env, seen_now, expected)
     res = plan(key, shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env)
     _, terms = cost_fn(res.actions_mps2[None])
     planned_xy, _, _ = rollout_ego(ego_xy_m, ego_v_mps, res.actions_mps2[None], env)

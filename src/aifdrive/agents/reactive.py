@@ -3,7 +3,8 @@ agent, reasoning only about a pedestrian it currently sees.
 
 It has no belief: while the pedestrian is hidden it plans for an empty road. When the pedestrian is
 visible it predicts it at constant velocity (velocity from consecutive measurements, smoothed), with
-certainty. The epistemic term is off: with nothing believed hidden, there is nothing to find out.
+certainty. The epistemic term is off: with nothing believed hidden, there is nothing to find out; and so
+is observation-aware planning: it plans for no hypothesis that a later observation could tell apart.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ config.register(TrackParams)
 class ReactiveParams:
     env: EnvParams = field(default_factory=EnvParams)
     planner: planner.PlannerParams = field(default_factory=planner.PlannerParams)
-    prefs: efe.Preferences = field(default_factory=lambda: efe.Preferences(use_epistemic=False))
+    prefs: efe.Preferences = field(default_factory=lambda: efe.Preferences(use_epistemic=False, observation_aware=False))
     track: TrackParams = field(default_factory=TrackParams)
 
     def to_dict(self) -> dict:
