@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 import aifdrive
+from aifdrive import io as aio
 from aifdrive.cli import app, parse_overrides
 from aifdrive.evaluation import trace
 from aifdrive.world import make_params
@@ -116,6 +117,6 @@ def test_trace_round_trip_with_extra_columns(tmp_path):
     back = trace.read_trace_csv(tmp_path / "t.csv")
     assert list(back[0]) == ["t_s", "x", "flag", "d", "belief"]
     assert back[0]["flag"] == 1 and back[0]["d"] == math.inf and math.isnan(back[0]["belief"]) and back[1]["belief"] == 0.8
-    trace.write_config_json(tmp_path / "c.json", {"a": np.float32(1.5), "b": np.arange(3), "c": math.inf})
+    aio.write_json(tmp_path / "c.json", {"a": np.float32(1.5), "b": np.arange(3), "c": math.inf})
     assert json.loads((tmp_path / "c.json").read_text()) == {"a": 1.5, "b": [0, 1, 2], "c": "inf"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json", "t.csv"]

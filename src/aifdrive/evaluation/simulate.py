@@ -123,7 +123,7 @@ def simulate(mode: str, seed: int, out_dir: str | os.PathLike, *, overrides: dic
         "kind": "simulate", "driver": "cruise (action 0)", "mode": MODE_NAMES[params.mode], "seed": seed,
         "overrides": dict(overrides or {}), "params": params.to_dict(), **aio.run_metadata(),
     }  # fmt: skip
-    trace.write_config_json(out / "config.json", config)
+    aio.write_json(out / "config.json", config)
     if gif:
         from aifdrive.world import render
 

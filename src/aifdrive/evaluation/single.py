@@ -108,5 +108,5 @@ def write_episode(rec: EpisodeRecord, env: EnvParams, out_dir: Path, config: dic
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = episode_summary(rec, env)
     trace.write_trace_csv(out_dir / "trace.csv", trace_rows(rec, env))
-    trace.write_config_json(out_dir / "config.json", {**config, "summary": summary, **aio.run_metadata()})
+    aio.write_json(out_dir / "config.json", {**config, "summary": summary, **aio.run_metadata()})
     return summary

@@ -1,6 +1,6 @@
-"""The record of one episode on disk: ``trace.csv`` (one row per step, the initial state included) and
-``config.json`` (everything needed to reproduce it). Both are written atomically (a temporary file, then
-``os.replace``), so a reader never sees half a file.
+"""The trace of one episode on disk: ``trace.csv``, one row per step, the initial state included (its
+``config.json``, everything needed to reproduce it, is ``aifdrive.io.write_json``'s). It is written atomically
+(a temporary file, then ``os.replace``), so a reader never sees half a file.
 
 The base columns (``TRACE_COLUMNS``) come from the world state alone; a caller that knows more (an agent's
 action, belief, plan) passes extra columns, which follow the base ones in the order first seen.
@@ -103,7 +103,3 @@ def read_trace_csv(path: str | os.PathLike) -> list[dict]:
     with open(path, newline="", encoding="utf-8") as f:
         return [{k: float(v) if v != "" else math.nan for k, v in r.items()} for r in csv.DictReader(f)]
 
-
-def write_config_json(path: str | os.PathLike, config: Mapping[str, Any]) -> Path:
-    """Write a config dict (NumPy / JAX values allowed) as indented JSON, atomically."""
-    return aio.write_json(path, config)
