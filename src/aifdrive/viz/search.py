@@ -192,11 +192,9 @@ def _passed(tr) -> bool:
     return tr["outcome"] == "passed"
 
 
-def _pick(seeds: Sequence[int], score) -> tuple[int, float]:
+def _pick(seeds: Sequence[int], score) -> int:
     """The first seed with the highest score."""
-    scores = [score(s) for s in seeds]
-    best = int(np.argmax(scores))
-    return seeds[best], float(scores[best])
+    return seeds[int(np.argmax([score(s) for s in seeds]))]
 
 
 def make_all(out_dir: Path | str, seed: int = 0, *, n_search: int = SEARCH_SEEDS, max_steps: int | None = None,
@@ -246,9 +244,9 @@ def make_all(out_dir: Path | str, seed: int = 0, *, n_search: int = SEARCH_SEEDS
         gap = float(np.mean(on["presence_belief"][: len(off["presence_belief"])]) - np.mean(off["presence_belief"]))
         return 3 * (_collided(off) and _passed(on)) + 2 * (_collided(off) and not _collided(on)) + (on["outcome"] != off["outcome"]) + 0.1 * gap
 
-    s4, sc4 = _pick(seeds, score4)
+    s4 = _pick(seeds, score4)
     # figure 1: reactive collides, active inference passes
-    s1, sc1 = _pick(seeds, lambda s: 2 * (_collided(react(s)) and _passed(T(s))) + (_collided(react(s)) and not _collided(T(s))))
+    s1 = _pick(seeds, lambda s: 2 * (_collided(react(s)) and _passed(T(s))) + (_collided(react(s)) and not _collided(T(s))))
     # figures 5 / 6: the extreme value (0) collides and the default passes; the two best candidates get the middle values
     cand = lambda extreme: sorted(seeds, key=lambda s: -(2 * _collided(T(s, **extreme)) + _passed(T(s))))[:2]
     c5, c6 = cand(dict(rho_h=0.0)), cand(dict(b0=0.0))
@@ -264,8 +262,8 @@ def make_all(out_dir: Path | str, seed: int = 0, *, n_search: int = SEARCH_SEEDS
             return 2 * _collided(trs[0]) + sum(not _collided(t) for t in trs[1:]) + 0.5 * sum(_passed(t) for t in trs[1:])
         return score
 
-    s5, sc5 = _pick(c5, score_sweep("rho_h", RHO_VALUES))
-    s6, sc6 = _pick(c6, score_sweep("b0", B0_VALUES))
+    s5 = _pick(c5, score_sweep("rho_h", RHO_VALUES))
+    s6 = _pick(c6, score_sweep("b0", B0_VALUES))
 
     say("plotting")
     written: list[Path] = []
