@@ -125,7 +125,7 @@ def bench(
     all_cores: bool = typer.Option(False, help="let XLA use every core (default: one core, comparable numbers)"),
 ) -> None:
     """Wall-clock time of one full agent step (belief update + planning, K = 8, T = 40) over an M x N grid,
-    beside the paper's RTX 3090 numbers (table 1)."""
+    beside the paper's RTX 3090 numbers (table 2)."""
     import json
 
     from aifdrive.evaluation import bench as b

@@ -1,4 +1,4 @@
-"""Wall-clock time of one full agent step (belief update + planning), the paper's table 1.
+"""Wall-clock time of one full agent step (belief update + planning), the paper's table 2.
 
 Run on one CPU core for numbers comparable across machines: ``pin_to_one_core()`` before JAX starts
 (the ``aifdrive bench`` command does it), or ``taskset -c 0``.

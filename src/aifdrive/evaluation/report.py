@@ -68,7 +68,7 @@ def paper_reference(agent: str, agent_params: Mapping | None) -> tuple[dict | No
         where = f"paper table 1 / appendix C (rho_H = {hyp.get('rho_h')}, B0 = {belief.get('b0')})"
         return ref, where if ref else f"the paper has no row for rho_H = {hyp.get('rho_h')}, B0 = {belief.get('b0')}"
     ref = paper_baseline(agent)
-    return ref, ("paper table 2 / appendix D" if ref else f"the paper has no numbers for {agent!r}")
+    return ref, ("paper table 3 / appendix D" if ref else f"the paper has no numbers for {agent!r}")
 
 
 # ---- cells -------------------------------------------------------------------------------------
@@ -156,7 +156,7 @@ def run_table(by_mode: Mapping, modes: Sequence[str], paper: Mapping | None, tit
 
 
 def baseline_table(summaries: Mapping[str, Mapping], mode: str) -> tuple[str, str]:
-    """The paper's table 2 (``mode`` = "all") or an appendix-D table: a row per agent."""
+    """The paper's table 3 (``mode`` = "all") or an appendix-D table: a row per agent."""
     agents = [a for a in AGENTS if a in summaries]
     rows = [([LABELS[a]], (summaries[a] or {}).get(mode), (paper_baseline(a) or {}).get(mode)) for a in agents]
     title = f"Comparison with the baselines ({MODE_LABELS.get(mode, mode)})"
@@ -276,7 +276,7 @@ def reproduction_md(baseline: Mapping[str, Mapping], ablation: Mapping[str, Mapp
         "## The paper's orderings",
         "",
         orderings_md(orderings(baseline, rho, b0)),
-        "## Comparison with the baselines (paper table 2, appendix D)",
+        "## Comparison with the baselines (paper table 3, appendix D)",
         "",
         *(baseline_table(baseline, m)[0] for m in mode_order(MODES)),
         "## Ablation (paper table 1, appendix C)",
