@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from aifdrive.agents import active_inference, belief as belief_lib, efe, hypotheses
-from aifdrive.evaluation import rollout
+from aifdrive.evaluation import rollout, spec
 from aifdrive.world import scenario
 from aifdrive.world.params import make_params
 
@@ -136,3 +136,16 @@ def test_zero_presence_belief_is_less_cautious(empty_road_speeds):
     x0, v0, a0 = empty_road_speeds[0.0]
     near = lambda x, v, a: v[(x > -10) & (x < 10) & a].min()
     assert near(x0, v0, a0) > near(x8, v8, a8) + 1.0
+
+
+
+def test_the_turning_back_run_that_waited_behind_the_truck_corner_passes():
+    """Turning-back episode 1 of ``evaluate --seed 0``: the pedestrian walks back behind the truck's far corner.
+    Open loop, the agent stopped short of it and waited out the run (every forward move met the imagined
+    dart-out); observation-aware, it moves on, since a dart-out would be seen in time to brake for."""
+    env = make_params("turning_back")
+    key = jax.random.PRNGKey(spec.episode_seed(0, "turning_back", 1))
+    out = {oa: jax.jit(lambda k, oa=oa: rollout.outcome(k, active_inference.make(make_params("random"), observation_aware=oa), env))(key)
+           for oa in (True, False)}  # fmt: skip
+    assert bool(out[True]["passed"]) and not bool(out[True]["collided"])
+    assert bool(out[False]["timed_out"])
