@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from aifdrive.agents import active_inference, efe, planner
+from aifdrive.world import scenario
 from aifdrive.world.params import make_params
 
 ENV = make_params("none")
@@ -252,3 +253,19 @@ def test_a_hidden_pedestrian_seen_in_time_to_stop_for_costs_less_than_one_seen_t
     assert cost[False, "early"] == pytest.approx(cost[False, "late"], rel=0.05)  # open loop: the same risk
     assert cost[True, "early"] < 0.5 * cost[True, "late"]  # seen in time: the reaction avoids most of it
     assert cost[True, "late"] == pytest.approx(cost[False, "late"], rel=0.2)  # seen too late: no help
+
+
+def test_the_reaction_brakes_exactly_as_the_world_does():
+    """efe.braked_position is the world's ego_step with the strongest brake and no lateral action, in
+    closed form: heading limit (lateral speed held until the speed takes it down) and road edges included."""
+    k = jax.random.split(jax.random.PRNGKey(3), 3)
+    vx0 = jax.random.uniform(k[0], (200,), maxval=14.0).at[:3].set(jnp.array([0.0, 6.0, 0.6]))
+    vy0 = (jax.random.uniform(k[1], (200,), minval=-1.0, maxval=1.0) * jnp.minimum(3.0, vx0 * jnp.tan(ENV.ego_heading_max_rad))).at[3].set(0.0)
+    y0 = jax.random.uniform(k[2], (200,), minval=-0.7, maxval=4.2)
+    xy, v = jnp.stack([jnp.zeros(200), y0], -1), jnp.stack([vx0, vy0], -1)
+    brake = jnp.broadcast_to(jnp.array([ENV.ego_accel_lon_min_mps2, 0.0]), (200, 2))
+    for j in range(1, 31):
+        xy, v, _ = scenario.ego_step(xy, v, brake, ENV)
+        bx, by = efe.braked_position(0.0, y0, vx0, vy0, float(j), ENV)
+        np.testing.assert_allclose(np.asarray(bx), np.asarray(xy[:, 0]), atol=1e-4)
+        np.testing.assert_allclose(np.asarray(by), np.asarray(xy[:, 1]), atol=1e-4)

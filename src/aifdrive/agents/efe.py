@@ -11,6 +11,10 @@ argmin). The epistemic term is the entropy of the predicted visibility o_p, a Be
 p = sum_n w_n z_n f_v(ego_k, s_p,k^(n)). G = sum_k gamma^k G_k. ``TERMS`` lists the named terms and
 their signs in G; every term has a switch (``SWITCHES``), so the paper's ablations (and ours) are one flag.
 
+Observation-aware planning (``observation_aware``, not in the paper) adds ``contingency`` (<= 0): what the
+ego saves by reacting to a hypothesis once a sighting tells it apart, instead of driving the candidate to
+its end whatever it sees (``contingent_terms``).
+
 Shapes: M candidates, N particles, T horizon steps.
 """
 
@@ -60,7 +64,9 @@ class Preferences:
     use_epistemic: bool = ranged(True, static=True)
     observation_aware: bool = ranged(True, static=True,
                                      doc="score each hypothesis's risk on the reaction the ego will have once it sees it (contingency EFE); False: the paper's open loop")
-    reaction_delay_steps: int = ranged(3, 0, 100, static=True, doc="steps from seeing a hypothesis to the start of the reaction")
+    reaction_delay_steps: int = ranged(3, 1, 100, static=True,
+                                       doc="the reaction's first action is this many actions after the state in which a hypothesis is seen "
+                                           "((d - 1) dt without braking)")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
                                   doc="a pedestrian in view shows a hypothesis once it strays this far from the expected path")
 
@@ -264,9 +270,9 @@ def reaction_comfort(ego_v_mps, starts: np.ndarray, prefs: Preferences, env: Env
     """Discounted comfort cost (M, B) of the reaction (the strongest brake until the ego stands) starting at
     each step of ``starts`` (B,) (1 <= t_b <= T - 1), from the plan's speed there. ego_v (M, T, 2)."""
     decel = -env.ego_accel_lon_min_mps2
-    n_brake = jnp.ceil(ego_v_mps[:, starts - 1, 0] / (decel * env.dt_s))
+    n_brake = jnp.ceil(ego_v_mps[:, starts - 1, 0] / jnp.maximum(decel * env.dt_s, 1e-6))
     disc = prefs.discount ** jnp.asarray(starts, jnp.float32)
-    geometric = (1.0 - prefs.discount**n_brake) / jnp.maximum(1.0 - prefs.discount, 1e-6)
+    geometric = jnp.where(prefs.discount < 1.0, (1.0 - prefs.discount**n_brake) / jnp.maximum(1.0 - prefs.discount, 1e-6), n_brake)
     return _gauss_nll(decel, 0.0, prefs.accel_lon_std_mps2) * disc * geometric
 
 
@@ -278,11 +284,11 @@ def braked_position(x0_m, y0_m, vx0_mps, vy0_mps, n_steps, env: EnvParams):
     Shapes broadcast."""
     dt, decel = env.dt_s, -env.ego_accel_lon_min_mps2
     tan_h = jnp.tan(env.ego_heading_max_rad)
-    n_stop = jnp.floor(vx0_mps / (decel * dt))
+    n_stop = jnp.floor(vx0_mps / jnp.maximum(decel * dt, 1e-6))
     j = jnp.clip(n_steps, 0.0, n_stop)
     lon = lambda q: q * vx0_mps - decel * dt * 0.5 * q * (q + 1.0)  # sum of vx_i over i = 1..q
     speed_y = jnp.abs(vy0_mps)
-    held = jnp.clip(jnp.floor((vx0_mps - speed_y / jnp.maximum(tan_h, 1e-9)) / (decel * dt)), 0.0, j)  # steps at |vy0|
+    held = jnp.clip(jnp.floor((vx0_mps - speed_y / jnp.maximum(tan_h, 1e-9)) / jnp.maximum(decel * dt, 1e-6)), 0.0, j)  # at |vy0|
     lat = held * speed_y + tan_h * (lon(j) - lon(held))
     half_w = 0.5 * env.ego_width_m
     y = jnp.clip(y0_m + jnp.sign(vy0_mps) * dt * lat, env.road_right_edge_y_m + half_w, env.road_left_edge_y_m - half_w)
@@ -292,12 +298,15 @@ def braked_position(x0_m, y0_m, vx0_mps, vy0_mps, n_steps, env: EnvParams):
 def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences, env: EnvParams):
     """Observation-aware collision risk, one (M, N) slab per collision step s (in cache at any size).
 
-    For every (candidate m, particle n), the first collision step at which the ego on m would see the particle
-    tell its hypothesis apart (``peds.revealable`` and in view from m's eye) starts a reaction
-    ``reaction_delay_steps`` later: the strongest brake, lateral motion held. From the first collision step
-    after that, the ego is taken to stand where the reaction stops it (conservative: it gets there a little
-    later). The ego then takes whichever is cheaper for that particle: going on with the plan, or the reaction
-    (its collision risk plus its comfort cost). A particle never told apart is scored on the plan (open loop).
+    For every (candidate m, particle n), the first collision step k_s at which the ego on m would see the
+    particle tell its hypothesis apart (``peds.revealable`` and in view from m's eye) starts a reaction at
+    action k_s + ``reaction_delay_steps``: the strongest brake, lateral motion held, at the exact braked
+    positions (``braked_position``). Sightings are tested at the collision steps only, so one may count up
+    to stride - 1 steps late (the safe side). The ego then takes whichever is cheaper for that particle:
+    going on with the plan, or the reaction (its collision risk plus its comfort cost; the progress it
+    loses is not charged, as the nominal plan keeps the pragmatic terms). The choice is made per particle,
+    knowing which would collide: an optimistic (lower) bound on the contingent risk where particles that
+    look alike at the sighting part later. A particle never told apart is scored on the plan (open loop).
 
     Returns the open-loop P(o_c) (S_c, M) (as ``_collided_by_step``), the contingency (M,): sum_n w_n of
     min(0, cost of reacting - cost of going on) in nats (<= 0: what being able to react saves, comfort
@@ -356,7 +365,9 @@ def bernoulli_entropy(p):
 
 
 def step_terms(ego_xy_m, ego_v_mps, ego_a_mps2, peds: PedFeatures, prefs: Preferences, env: EnvParams) -> dict:
-    """Every named term of G_k, as (M, T), before discounting; switched-off terms are zeros.
+    """Every named term of G_k, as (M, T), before discounting (except ``contingency``, which is its
+    discounted sum placed at step 0); switched-off terms are zeros (``contingency`` also with
+    ``use_collision`` off).
 
     ``peds.weight`` (N,) = w_n z_n: the planning weight of a pedestrian hypothesis (absent ones cannot
     collide and cannot be seen). The collision term is -E_w[log P_d(o_c)] with a soft o_c; the epistemic term is
