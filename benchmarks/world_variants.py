@@ -1,6 +1,7 @@
 """Our agent (paper defaults) in a variant of the world: which of the world's choices cost pass time.
 The same episode seeds as ``aifdrive evaluate --seed 0``; world parameters after the episode count,
 agent parameters after ``--``. One core, one episode after another (as the harness runs them).
+``aifdrive evaluate -p NAME=VALUE --set KEY=VALUE`` runs the same variant with the harness's files and resume.
 
     python benchmarks/world_variants.py 20                                         # the world as shipped
     python benchmarks/world_variants.py 20 ped_walk_speed_lo_mps=4 ped_walk_speed_hi_mps=8

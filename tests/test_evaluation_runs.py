@@ -1,5 +1,6 @@
 """Evaluation runs end to end: the five files, resume after an interruption, refusal of other arguments,
-results independent of workers and batch size, the CLI, the Ray backend, one tiny active-inference run.
+results independent of workers and batch size, the CLI, world overrides (``-p``), the Ray backend, one
+tiny active-inference run.
 
 Most runs use a cruise-and-brake driver defined here (it compiles in seconds); ``init``/``act`` are
 module-level so every build shares one compiled function.
@@ -9,6 +10,7 @@ import json
 import math
 import socket
 import sys
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -18,7 +20,7 @@ from typer.testing import CliRunner
 from aifdrive.agents import registry
 from aifdrive.agents.base import Agent
 from aifdrive.cli import app
-from aifdrive.evaluation import batch, executor, run, spec, store
+from aifdrive.evaluation import batch, executor, run, spec, store, sweeps
 
 MODES = ("hesitant", "sudden_stop", "none")
 N = 5
@@ -134,6 +136,100 @@ def test_cli_evaluate_writes_the_files_and_rejects_bad_input(tmp_path, monkeypat
     assert r.exit_code == 2 and "bogus" in r.output and not (tmp_path / "x").exists()
     r = CliRunner().invoke(app, [*args[:6], "hesitant,nope", "--out", str(tmp_path / "y")])
     assert r.exit_code == 2 and "nope" in r.output
+
+
+class SeenWorld(NamedTuple):
+    """Parameters of an agent that holds its speed and keeps the horizon of the world it models."""
+
+    accel_mps2: jnp.ndarray
+    model_max_steps: int
+
+    def to_dict(self):
+        return {"model_max_steps": self.model_max_steps}
+
+
+def _hold(key, state, obs, params):
+    return jnp.stack([params.accel_mps2, 0.0]), state, {}
+
+
+def seen_world_agent(name, env):
+    return Agent(name, SeenWorld(jnp.float32(0.0), int(env.max_steps)), _init, _hold)
+
+
+@pytest.fixture(scope="module")
+def short_world(tmp_path_factory):
+    """A run in a world of 20 steps (a cruise reaches the goal after about 65)."""
+    out = tmp_path_factory.mktemp("short")
+    cfg = spec.EvalConfig(spec.AgentSpec.of("seen", None, seen_world_agent), MODES, 2, 3, {"max_steps": 20})
+    run.evaluate(cfg, out, batch_size=2, workers=0, progress=False)
+    return out, cfg
+
+
+def test_world_overrides_reach_every_episode_and_the_agents_model(short_world):
+    out, cfg = short_world
+    rows = store.csv_to_rows(read(out, "episodes.csv"))
+    assert len(rows) == 2 * len(MODES) and max(r["n_steps"] for r in rows) == 20  # every mode's world
+    assert all(r["timed_out"] or r["collided"] for r in rows)
+    assert batch._AGENTS[(cfg.agent, cfg.world)].params.model_max_steps == 20  # the agent the batches ran
+    config = json.loads(read(out, "manifest.json"))["config"]
+    assert config["world_overrides"] == {"max_steps": 20} and config["world"]["max_steps"] == 20
+    assert config["agent_params"] == {"model_max_steps": 20}  # the agent's model
+    assert json.loads(read(out, "summary.json"))["world_overrides"] == {"max_steps": 20}
+    assert "seen, world max_steps=20, 2 episodes per mode" in read(out, "table.md")
+
+
+def test_other_world_overrides_in_the_same_folder_are_refused(short_world, tmp_path, monkeypatch):
+    out, cfg = short_world
+    with pytest.raises(store.RunMismatch, match="world_overrides.max_steps: 20 there vs 30 now"):
+        run.evaluate(spec.EvalConfig(cfg.agent, MODES, 2, 3, {"max_steps": 30}), out, workers=0, progress=False)
+    monkeypatch.setitem(registry.AGENTS, "brake", lambda env, **kw: brake_agent("brake", env, **kw))
+    args = ["evaluate", "--agent", "brake", "--episodes-per-mode", "1", "--modes", "sudden_stop",
+            "--out", str(tmp_path), "--workers", "0", "--batch-size", "1", "--no-progress"]  # fmt: skip
+    assert CliRunner().invoke(app, [*args, "-p", "max_steps=20"]).exit_code == 0
+    before = {f: read(tmp_path, f) for f in FILES}
+    for other in (["-p", "max_steps=30"], ["-p", "max_steps=20", "--param", "dt_s=0.05"], []):
+        r = CliRunner().invoke(app, [*args, *other])
+        assert r.exit_code == 2 and "world_overrides." in r.output and "there vs" in r.output, (other, r.output)
+    assert {f: read(tmp_path, f) for f in FILES} == before
+
+
+def seen_world_ablation_agent(name, env, rho_h=0.3, b0=0.8, use_conditional_reset=True):
+    """``seen_world_agent`` under the ablation's overrides (which it ignores)."""
+    return seen_world_agent(name, env)
+
+
+def test_reproduce_and_its_ablation_run_every_configuration_in_the_overridden_world(tmp_path):
+    path = sweeps.reproduce(tmp_path, episodes_per_mode=1, seed=3, agents=("active_inference",),
+                            world={"max_steps": 20}, batch_size=1, workers=0, progress=False,
+                            factory=seen_world_ablation_agent)  # fmt: skip
+    runs = sorted(p.parent for p in (tmp_path / "ablation").glob("*/manifest.json"))
+    assert len(runs) == len(sweeps.ablation_configs())
+    for r in runs:
+        config = json.loads(read(r, "manifest.json"))["config"]
+        assert config["world_overrides"] == {"max_steps": 20} and config["agent_params"] == {"model_max_steps": 20}
+        assert max(row["n_steps"] for row in store.csv_to_rows(read(r, "episodes.csv"))) == 20
+    assert json.loads(read(tmp_path, "manifest.json"))["config"]["world_overrides"] == {"max_steps": 20}
+    assert "world overrides {'max_steps': 20}" in path.read_text()
+    with pytest.raises(store.RunMismatch, match="world_overrides"):  # the sweep's own identity
+        sweeps.reproduce(tmp_path, episodes_per_mode=1, seed=3, agents=("active_inference",), workers=0,
+                         progress=False, factory=seen_world_ablation_agent)  # fmt: skip
+
+
+@pytest.mark.parametrize("command", [
+    ["evaluate", "--agent", "reactive"],
+    ["ablate", "--modes", "sudden_stop"],
+    ["reproduce", "--agents", "reactive"],
+])  # fmt: skip
+@pytest.mark.parametrize("param,needle", [
+    ("not_a_param=1", "not_a_param"), ("dt_s=abc", "dt_s"), ("dt_s=5", "dt_s"), ("max_steps=1.5", "max_steps"),
+])  # fmt: skip
+def test_bad_world_overrides_are_one_line_and_exit_2_before_anything_is_written(tmp_path, command, param, needle):
+    out = tmp_path / "never"
+    args = [*command, "--episodes-per-mode", "1", "--workers", "0", "--out", str(out), "-p", param]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2, r.output
+    assert needle in r.output and len(r.output.strip().splitlines()) == 1 and "Traceback" not in r.output
+    assert not out.exists()
 
 
 def test_ray_backend_gives_the_same_results(full, tmp_path):

@@ -141,6 +141,7 @@ def bench(
 # ---- evaluation: evaluate (aifdrive.evaluation.run), ablate, reproduce (aifdrive.evaluation.sweeps) ----
 
 _SET_HELP = "agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"
+_WORLD_HELP = "world parameter override NAME=VALUE (repeatable): every mode's world and the agent's model of it"
 
 
 class Batching(NamedTuple):
@@ -194,6 +195,7 @@ def evaluate(
     seed: int = typer.Option(0, min=0, help="run seed; episode i of mode m gets a seed derived from (seed, m, i)"),
     out: Path = typer.Option(Path("runs/evaluate"), help="output folder (rerun the same command to resume)"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help=_SET_HELP),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -202,7 +204,8 @@ def evaluate(
     from aifdrive.evaluation import spec
 
     try:
-        cfg = spec.EvalConfig(spec.AgentSpec.of(agent, spec.parse_set(set_)), spec.parse_modes(modes), episodes_per_mode, seed)
+        agent_spec = spec.AgentSpec.of(agent, spec.parse_set(set_))
+        cfg = spec.EvalConfig(agent_spec, spec.parse_modes(modes), episodes_per_mode, seed, parse_overrides(param))
         res = run_lib.evaluate(cfg, out, **batching._asdict())
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
@@ -218,6 +221,7 @@ def ablate(
     seed: int = typer.Option(0, min=0, help="run seed (the same episodes for every configuration)"),
     modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override for every configuration"),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -227,7 +231,7 @@ def ablate(
 
     try:
         res = sweeps.ablate(out, episodes_per_mode=episodes_per_mode, seed=seed, modes=spec.parse_modes(modes),
-                            extra=spec.parse_set(set_), **batching._asdict())  # fmt: skip
+                            extra=spec.parse_set(set_), world=parse_overrides(param), **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo((out / "ablation.md").read_text().split("\n### ")[0])
@@ -241,6 +245,7 @@ def reproduce(
     seed: int = typer.Option(0, min=0, help="run seed"),
     agents: str = typer.Option(",".join(AGENTS), help="baseline-table agents, comma-separated"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override (every ablation row and ours)"),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -251,7 +256,8 @@ def reproduce(
     try:
         names = tuple(a.strip() for a in agents.split(",") if a.strip())
         path = sweeps.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names,
-                                extra=spec.parse_set(set_), **batching._asdict())  # fmt: skip
+                                extra=spec.parse_set(set_), world=parse_overrides(param),
+                                **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo(path.read_text().split("\n## Comparison")[0])

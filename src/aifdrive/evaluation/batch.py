@@ -27,10 +27,11 @@ class BatchTask(NamedTuple):
     episodes: tuple[int, ...]
     seeds: tuple[int, ...]
     batch_size: int  # padded to this
+    world: tuple[tuple[str, Any], ...] = ()  # world overrides (EvalConfig.world): the episodes' and the agent's
 
 
-_AGENTS: dict = {}  # per worker process: AgentSpec -> agent
-_COMPILED: dict = {}  # per worker process: code + parameter structure + batch size -> executable
+_AGENTS: dict = {}  # per worker process: (AgentSpec, world overrides) -> agent
+_COMPILED: dict = {}  # per worker process: agent + world overrides + parameter structure + batch size -> executable
 
 
 def _batch_outcomes(init, act, name, max_steps, keys, params, env):
@@ -69,15 +70,16 @@ def _signature(tree) -> tuple:
     return treedef, tuple((np.shape(x), str(getattr(x, "dtype", type(x).__name__))) for x in leaves)
 
 
-def _compiled(spec: AgentSpec, batch_size: int, env) -> tuple[Any, Any, float]:
+def _compiled(spec: AgentSpec, world: tuple, batch_size: int, env) -> tuple[Any, Any, float]:
     """(agent, compiled batch function (keys, env) -> outcomes, compile seconds: 0 when already compiled
-    in this process). The agent's parameters are compile-time constants (folding them makes a planning
-    step cheaper, against one compile per configuration and worker); the world's are an argument, so
-    one executable serves every mode."""
+    in this process). The agent's parameters (its model of the world with the overrides ``world``
+    included) are compile-time constants (folding them makes a planning step cheaper, against one
+    compile per configuration and worker); the world's are an argument, so one executable serves
+    every mode."""
     import jax
 
-    agent = _AGENTS.get(spec) or _AGENTS.setdefault(spec, spec.build())
-    key = (spec, _signature(env), int(env.max_steps), batch_size)
+    agent = _AGENTS.get((spec, world)) or _AGENTS.setdefault((spec, world), spec.build(world))
+    key = (spec, world, _signature(env), int(env.max_steps), batch_size)
     if key in _COMPILED:
         return agent, _COMPILED[key], 0.0
     fn = jax.jit(lambda keys, world: _batch_outcomes(agent.init, agent.act, agent.name, int(env.max_steps),
@@ -93,8 +95,8 @@ def run_batch(task: BatchTask) -> dict:
     step of one episode (world step and metrics included)."""
     import jax
 
-    env = make_params(task.mode)
-    agent, compiled, compile_s = _compiled(task.agent, task.batch_size, env)
+    env = make_params(task.mode, **dict(task.world))
+    agent, compiled, compile_s = _compiled(task.agent, task.world, task.batch_size, env)
     n = len(task.seeds)
     seeds = list(task.seeds) + [task.seeds[-1]] * (task.batch_size - n)  # padding: discarded below
     keys = _keys(seeds)
@@ -131,5 +133,6 @@ def plan_batches(cfg: EvalConfig, done: set, batch_size: int) -> list[BatchTask]
         todo = [i for i in range(cfg.episodes_per_mode) if (mode, i) not in done]
         for s in range(0, len(todo), batch_size):
             eps = tuple(todo[s : s + batch_size])
-            tasks.append(BatchTask(cfg.agent, mode, eps, tuple(episode_seed(cfg.seed, mode, i) for i in eps), batch_size))
+            seeds = tuple(episode_seed(cfg.seed, mode, i) for i in eps)
+            tasks.append(BatchTask(cfg.agent, mode, eps, seeds, batch_size, cfg.world))
     return tasks

@@ -253,11 +253,12 @@ def write_baseline_tables(out_dir: Path, baseline: Mapping[str, Mapping]) -> str
 
 def reproduction_md(baseline: Mapping[str, Mapping], ablation: Mapping[str, Mapping], configs: Sequence[AblationRow],
                     runs: Mapping[str, Any], *, wall_s: float, totals: Mapping, estimate_s: float,
-                    episodes_per_mode: int, extra: Mapping, workers: int) -> str:  # fmt: skip
+                    episodes_per_mode: int, extra: Mapping, workers: int,
+                    world: Mapping | None = None) -> str:  # fmt: skip
     """REPRODUCTION.md. ``baseline``/``ablation``: {agent / run label: summary by mode}; ``configs``: the
     ablation rows (the "rho" and "b0" groups are the sweeps the orderings check); ``runs``: {name:
     RunResult}; ``totals``: ``sweeps.throughput`` of the runs; ``estimate_s``: the wall time at 120
-    episodes per mode."""
+    episodes per mode; ``world``: the world overrides of every run (none: the paper's world)."""
     t = totals
     rho = [ablation.get(label) for group, label, *_ in configs if group == "rho"]
     b0 = [ablation.get(label) for group, label, *_ in configs if group == "b0"]
@@ -265,7 +266,8 @@ def reproduction_md(baseline: Mapping[str, Mapping], ablation: Mapping[str, Mapp
         "# Reproduction of the paper's tables",
         "",
         f"{episodes_per_mode} episodes per behaviour mode ({5 * episodes_per_mode} per row; the paper: 120 / 600)"
-        + (f"; active-inference overrides {dict(extra)} (not the paper's configuration)" if extra else "") + ".",
+        + (f"; active-inference overrides {dict(extra)} (not the paper's configuration)" if extra else "")
+        + (f"; world overrides {dict(world)} (not the paper's world)" if world else "") + ".",
         "",
         f"- wall time of this call: {wall_s:.0f} s; over all calls that produced these runs: {t['wall_s']:.0f} s for "
         f"{t['episodes']} episodes ({t['episodes'] / t['wall_s']:.3f} episodes/s)" if t["wall_s"] else f"- wall time {wall_s:.0f} s",

@@ -39,7 +39,8 @@ def params_record(agent) -> tuple[dict | None, str]:
 
 
 def identity(cfg: EvalConfig, agent) -> dict:
-    """What decides the results; a folder holds one run of exactly this."""
+    """What decides the results; a folder holds one run of exactly this. ``world``: the agent's model of
+    the world, which every mode's world equals but for the mode; ``world_overrides`` only when given."""
     params, digest = params_record(agent)
     spec = cfg.agent
     out = {
@@ -50,7 +51,8 @@ def identity(cfg: EvalConfig, agent) -> dict:
         "episodes_per_mode": cfg.episodes_per_mode,
         "seed": cfg.seed,
         "seed_rule": SEED_RULE,
-        "world": {k: v for k, v in agent_world().to_dict().items() if k != "mode"},
+        "world": {k: v for k, v in agent_world(cfg.world).to_dict().items() if k != "mode"},
+        **_world_record(cfg),
     }
     # the readable dict when there is one (a digest of float leaves would differ on harmless dtype changes)
     out.update({"agent_params": params} if params is not None else {"agent_params_digest": digest})
@@ -73,6 +75,7 @@ def summary_doc(cfg: EvalConfig, rows: Sequence[Mapping], complete: bool) -> dic
     return {
         "agent": cfg.agent.name,
         "overrides": dict(cfg.agent.overrides),
+        **_world_record(cfg),
         "episodes_per_mode": cfg.episodes_per_mode,
         "seed": cfg.seed,
         "complete": complete,
@@ -96,9 +99,16 @@ def write_outputs(out_dir: Path, cfg: EvalConfig, rows: Sequence[Mapping], paper
     return summary
 
 
+def _world_record(cfg: EvalConfig) -> dict:
+    """``{"world_overrides": {...}}`` when the run has any, else nothing (the paper's world)."""
+    return {"world_overrides": dict(cfg.world)} if cfg.world else {}
+
+
 def _title(cfg: EvalConfig) -> str:
     sets = ", ".join(f"{k}={v}" for k, v in cfg.agent.overrides)
-    return f"{cfg.agent.name}{f' ({sets})' if sets else ''}, {cfg.episodes_per_mode} episodes per mode, seed {cfg.seed}"
+    world = ", ".join(f"{k}={v}" for k, v in cfg.world)
+    return (f"{cfg.agent.name}{f' ({sets})' if sets else ''}{f', world {world}' if world else ''}, "
+            f"{cfg.episodes_per_mode} episodes per mode, seed {cfg.seed}")  # fmt: skip
 
 
 def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_BATCH, executor=None,
@@ -112,7 +122,7 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1; got {batch_size}")
     out_dir = Path(out_dir)
-    agent = cfg.agent.build()  # bad overrides fail here, before anything is written
+    agent = cfg.agent.build(cfg.world)  # bad overrides fail here, before anything is written
     ident = identity(cfg, agent)
     paper, paper_src = report.paper_reference(cfg.agent.name, ident.get("agent_params"))
     label = label or cfg.agent.name

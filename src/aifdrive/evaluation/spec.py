@@ -8,15 +8,18 @@ in, the worker, or the order. Every agent and every ablation configuration meets
 (common random numbers), which sharpens comparisons between rows.
 
 The agent sees the world parameters of mode ``random`` (``agent_world``): its model never knows the mode.
+World overrides (``EvalConfig.world``, the command line's ``-p NAME=VALUE``) change every mode's world and
+the agent's model of it alike.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+import numbers
+from dataclasses import dataclass, fields
 from typing import Any, Callable, Mapping, Sequence
 
-from aifdrive.world.params import MODE_NAMES, MODES, make_params
+from aifdrive.world.params import MODE_NAMES, MODES, EnvParams, make_params
 
 SEED_RULE = "blake2b('S/mode/i')[:4] & 0x7fffffff"
 
@@ -27,9 +30,26 @@ def episode_seed(seed: int, mode: str, episode: int) -> int:
     return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
 
 
-def agent_world():
-    """The world the agent models: mode ``random``."""
-    return make_params("random")
+def agent_world(world: Sequence[tuple[str, Any]] = ()):
+    """The world the agent models: mode ``random``, with the world overrides ``world``."""
+    return make_params("random", **dict(world))
+
+
+def world_items(world: Mapping[str, Any] | Sequence[tuple[str, Any]] | None) -> tuple[tuple[str, Any], ...]:
+    """World overrides as sorted (name, value) pairs, checked: ValueError naming a parameter that is
+    not a world parameter or is out of its range."""
+    items = tuple(sorted(dict(world or {}).items()))
+    types = {f.name: f.type for f in fields(EnvParams) if f.name != "mode"}
+    for name, value in items:
+        if name == "mode":
+            raise ValueError("the mode is not a world override; choose the modes with --modes")
+        if name not in types:
+            raise ValueError(f"unknown world parameter {name!r}; see the fields of aifdrive.world.params.EnvParams")
+        whole = types[name] in (int, "int")
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral if whole else numbers.Real):
+            raise ValueError(f"world parameter {name} must be {'an integer' if whole else 'a number'}; got {value!r}")
+    agent_world(items)  # ranges and combinations, each refused naming the parameter
+    return items
 
 
 @dataclass(frozen=True)
@@ -45,25 +65,28 @@ class AgentSpec:
     def of(cls, name: str, overrides: Mapping[str, Any] | None = None, factory: Callable | None = None) -> "AgentSpec":
         return cls(name, tuple(sorted((overrides or {}).items())), factory)
 
-    def build(self):
-        """The agent, with ``agent_world()`` as its model."""
+    def build(self, world: Sequence[tuple[str, Any]] = ()):
+        """The agent, with ``agent_world(world)`` as its model."""
         if self.factory is None:
             from aifdrive.agents import registry
 
-            return registry.make(self.name, agent_world(), **dict(self.overrides))
-        return self.factory(self.name, agent_world(), **dict(self.overrides))
+            return registry.make(self.name, agent_world(world), **dict(self.overrides))
+        return self.factory(self.name, agent_world(world), **dict(self.overrides))
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """One agent configuration, ``episodes_per_mode`` episodes of each of ``modes``, seeded by ``seed``."""
+    """One agent configuration, ``episodes_per_mode`` episodes of each of ``modes``, seeded by ``seed``,
+    in the world with the overrides ``world`` (a mapping or pairs; stored as sorted pairs)."""
 
     agent: AgentSpec
     modes: tuple[str, ...] = MODES
     episodes_per_mode: int = 120
     seed: int = 0
+    world: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self):
+        object.__setattr__(self, "world", world_items(self.world))
         if self.episodes_per_mode < 1:
             raise ValueError(f"episodes_per_mode must be >= 1; got {self.episodes_per_mode}")
         if not 0 <= self.seed < 2**31:

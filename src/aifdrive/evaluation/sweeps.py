@@ -19,7 +19,7 @@ from aifdrive.evaluation import executor as executor_lib
 from aifdrive.evaluation import report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH
 from aifdrive.evaluation.run import RunResult, evaluate, now
-from aifdrive.evaluation.spec import AgentSpec, EvalConfig
+from aifdrive.evaluation.spec import AgentSpec, EvalConfig, world_items
 from aifdrive.world.params import MODES
 
 # ---- the paper's ablation grid ------------------------------------------------------------------
@@ -82,17 +82,21 @@ def _run_all(cfgs: Mapping[str, EvalConfig], out_dir: Path, batch_size, executor
 
 
 def ablate(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 0, modes: Sequence[str] = MODES,
-           extra: Mapping[str, Any] | None = None, batch_size: int = DEFAULT_BATCH, workers: int | None = None,
-           backend: str = "local", address: str | None = None, progress: bool = True, executor=None,
+           extra: Mapping[str, Any] | None = None, world: Mapping[str, Any] | None = None,
+           batch_size: int = DEFAULT_BATCH, workers: int | None = None, backend: str = "local",
+           address: str | None = None, progress: bool = True, executor=None,
            factory: Callable | None = None) -> SweepResult:  # fmt: skip
-    """Every ablation configuration as an ``evaluate`` run in ``out_dir/<label>``, then the ablation
-    tables (pooled and per mode) beside the paper's in ``out_dir/ablation.md`` / ``.tex``."""
+    """Every ablation configuration as an ``evaluate`` run in ``out_dir/<label>`` (each with the world
+    overrides ``world``), then the ablation tables (pooled and per mode) beside the paper's in
+    ``out_dir/ablation.md`` / ``.tex``."""
     _check_extra(extra)
     out_dir = Path(out_dir)
-    cfgs = {label: EvalConfig(AgentSpec.of("active_inference", ov, factory), tuple(modes), episodes_per_mode, seed)
+    world = world_items(world)
+    cfgs = {label: EvalConfig(AgentSpec.of("active_inference", ov, factory), tuple(modes), episodes_per_mode,
+                              seed, world)
             for label, ov in ablation_configs(extra).items()}  # fmt: skip
     for cfg in cfgs.values():
-        cfg.agent.build()  # every configuration valid before the first runs
+        cfg.agent.build(cfg.world)  # every configuration valid before the first runs
     t0 = time.perf_counter()
     runs = _run_all(cfgs, out_dir, batch_size, executor, workers, backend, address, progress)
     summaries = {k: r.summary["by_mode"] for k, r in runs.items()}
@@ -102,27 +106,33 @@ def ablate(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 0, 
 
 def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 0,
               agents: Sequence[str] = tuple(AGENTS), extra: Mapping[str, Any] | None = None,
-              batch_size: int = DEFAULT_BATCH, workers: int | None = None, backend: str = "local",
-              address: str | None = None, progress: bool = True, factory: Callable | None = None) -> Path:  # fmt: skip
+              world: Mapping[str, Any] | None = None, batch_size: int = DEFAULT_BATCH, workers: int | None = None,
+              backend: str = "local", address: str | None = None, progress: bool = True,
+              factory: Callable | None = None) -> Path:  # fmt: skip
     """The baseline table (``agents``), the ablation tables and the per-mode tables, ending in
-    ``out_dir/REPRODUCTION.md``. ``extra`` overrides go to every active-inference configuration; "ours" in
-    the baseline table is the ablation's rho_H = 0.3, B0 = 0.8 run (run once). Rerun to resume."""
+    ``out_dir/REPRODUCTION.md``. ``extra`` overrides go to every active-inference configuration, the world
+    overrides ``world`` to every run; "ours" in the baseline table is the ablation's rho_H = 0.3, B0 = 0.8
+    run (run once). Rerun to resume."""
     _check_extra(extra)
+    world = world_items(world)  # refused naming the parameter, before anything is written
     unknown = [a for a in agents if a not in AGENTS]
     if unknown:
         raise ValueError(f"unknown agent {unknown[0]!r}; agents are {', '.join(AGENTS)}")
     out_dir = Path(out_dir)
-    others = {a: EvalConfig(AgentSpec.of(a, None, factory), MODES, episodes_per_mode, seed) for a in agents if a != "active_inference"}
+    others = {a: EvalConfig(AgentSpec.of(a, None, factory), MODES, episodes_per_mode, seed, world)
+              for a in agents if a != "active_inference"}  # fmt: skip
     for cfg in others.values():
-        cfg.agent.build()  # an agent that cannot be built fails now, not after hours of ablation
-    top = store.jsonable({"episodes_per_mode": episodes_per_mode, "seed": seed, "agents": list(agents), "extra": dict(extra or {})})
+        cfg.agent.build(cfg.world)  # an agent that cannot be built fails now, not after hours of ablation
+    top = store.jsonable({"episodes_per_mode": episodes_per_mode, "seed": seed, "agents": list(agents),
+                          "extra": dict(extra or {}),
+                          **({"world_overrides": dict(world)} if world else {})})  # fmt: skip
     with store.FolderLock(out_dir):
         stored = store.check_identity(out_dir, top)
         store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()})
     t0 = time.perf_counter()
     ex = executor_lib.make_executor(backend, workers, address)
     try:
-        abl = ablate(out_dir / "ablation", episodes_per_mode=episodes_per_mode, seed=seed, extra=extra,
+        abl = ablate(out_dir / "ablation", episodes_per_mode=episodes_per_mode, seed=seed, extra=extra, world=world,
                      batch_size=batch_size, progress=progress, executor=ex, factory=factory)  # fmt: skip
         base_runs = _run_all(others, out_dir / "baseline", batch_size, ex, None, backend, address, progress)
     finally:
@@ -134,7 +144,7 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
     runs = {f"baseline/{a}": r for a, r in base_runs.items()} | {f"ablation/{k}": r for k, r in abl.runs.items()}
     text = report.reproduction_md(baseline, abl.summaries, ablation_rows(), runs, wall_s=wall, totals=throughput(runs),
                                   estimate_s=estimate_full_s(runs, 120, ex.workers), episodes_per_mode=episodes_per_mode,
-                                  extra=dict(extra or {}), workers=ex.workers)  # fmt: skip
+                                  extra=dict(extra or {}), world=dict(world), workers=ex.workers)  # fmt: skip
     aio.atomic_write_text(out_dir / "REPRODUCTION.md", text)
     report.write_baseline_tables(out_dir, baseline)
     return out_dir / "REPRODUCTION.md"
