@@ -23,7 +23,7 @@ from __future__ import annotations
 import functools
 import operator
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -63,12 +63,14 @@ class Preferences:
     use_collision: bool = ranged(True, static=True)
     use_epistemic: bool = ranged(True, static=True)
     observation_aware: bool = ranged(True, static=True,
-                                     doc="score each hypothesis's risk on the reaction the ego will have once it sees it (contingency EFE); False: the paper's open loop")
+                                     doc="score each hypothesis's risk on the ego's reaction once it sees it "
+                                         "(contingency EFE); False: the paper's open loop")
     reaction_delay_steps: int = ranged(3, 1, 100, static=True,
                                        doc="the reaction's first action is this many actions after the state in which a hypothesis is seen "
                                            "((d - 1) dt without braking)")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
-                                  doc="a pedestrian in view shows a hypothesis once it strays this far from the expected path")
+                                  doc="a pedestrian in view shows a hypothesis once it strays this far "
+                                      "from the expected path")
 
     def __post_init__(self):
         if config.is_concrete(self):
@@ -140,8 +142,8 @@ def pedestrian_features(ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams
     """ped_xy_m (N, T, 2) rollouts of the planning particles, ped_weight (N,) their w_n z_n.
 
     Observation-aware only: ``seen_now`` (N,) bool, the particle's position is in view now; ``expected`` (N,)
-    bool, its rollout is the belief's expectation (not an injected maneuver); both default to all True. A hidden particle is told apart
-    the moment it is seen; one in view once its path strays ``reveal_dist_m`` from the weighted mean path of
+    bool, its rollout is the belief's expectation (not an injected maneuver); both default to all True.
+    A hidden particle is told apart the moment it is seen; one in view once its path strays ``reveal_dist_m`` from the weighted mean path of
     the expected particles in view (what the ego expects to observe)."""
     horizon = ped_xy_m.shape[1]
     coll = jnp.swapaxes(ped_xy_m[:, strided_steps(horizon, prefs.ped_term_stride)], 0, 1)
@@ -178,7 +180,8 @@ def soft_collision(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: 
     """Predicted o_c in [0, 1] for every (candidate, particle): 1 within the collision distance of the
     footprint, ramping to 0 at ``safety_margin_m`` further out (a smooth surrogate the sampler can climb).
     ego (..., M), ped (..., N) -> (..., M, N)."""
-    return soft_collision_pairs(ego_x_m[..., None], ego_y_m[..., None], ped_x_m[..., None, :], ped_y_m[..., None, :], prefs, env)
+    ego_x, ego_y, ped_x, ped_y = ego_x_m[..., None], ego_y_m[..., None], ped_x_m[..., None, :], ped_y_m[..., None, :]
+    return soft_collision_pairs(ego_x, ego_y, ped_x, ped_y, prefs, env)
 
 
 def soft_collision_pairs(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: EnvParams):
@@ -203,16 +206,20 @@ def pedestrian_probabilities(ego_xy_m, peds: PedFeatures, prefs: Preferences, en
     and ``epistemic_stride`` (visibility) steps; the last step of each block stands for the block.
     """
     horizon = ego_xy_m.shape[1]
-    full = lambda x, k: jnp.repeat(x.T, k, axis=-1)[:, :horizon]  # (S, M) blocks -> (M, T)
     p_coll = jnp.zeros(ego_xy_m.shape[:2])
     if prefs.use_collision:
         ego = jnp.swapaxes(ego_xy_m[:, strided_steps(horizon, prefs.ped_term_stride)], 0, 1)  # (S_c, M, 2)
-        p_coll = full(_collided_by_step(ego, peds, prefs, env), prefs.ped_term_stride)
-    p_vis = jnp.zeros(ego_xy_m.shape[:2])
-    if prefs.use_epistemic:
-        ego = jnp.swapaxes(ego_xy_m[:, strided_steps(horizon, prefs.epistemic_stride)], 0, 1)
-        p_vis = full(jnp.where(visibility(ego, peds, env), peds.weight, 0.0).sum(-1), prefs.epistemic_stride)
+        p_coll = blocks_to_steps(_collided_by_step(ego, peds, prefs, env), prefs.ped_term_stride, horizon)
+    p_vis = visibility_probability(ego_xy_m, peds, prefs, env) if prefs.use_epistemic else jnp.zeros(ego_xy_m.shape[:2])
     return p_coll, p_vis
+
+
+def visibility_probability(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvParams):
+    """P(o_p) = sum_n w_n z_n f_v at the visibility steps, (M, T). ego_xy_m (M, T, 2)."""
+    horizon = ego_xy_m.shape[1]
+    ego = jnp.swapaxes(ego_xy_m[:, strided_steps(horizon, prefs.epistemic_stride)], 0, 1)
+    p_vis = jnp.where(visibility(ego, peds, env), peds.weight, 0.0).sum(-1)
+    return blocks_to_steps(p_vis, prefs.epistemic_stride, horizon)
 
 
 def observation_aware_probabilities(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences, env: EnvParams):
@@ -220,18 +227,29 @@ def observation_aware_probabilities(ego_xy_m, ego_v_mps, peds: PedFeatures, pref
     contingency (M,). The visibility at the collision steps serves the epistemic term too wherever its steps
     are among them."""
     horizon = ego_xy_m.shape[1]
-    full = lambda x, k: jnp.repeat(x.T, k, axis=-1)[:, :horizon]
-    p_blocks, contingency, vis_blocks = contingent_terms(ego_xy_m, ego_v_mps, peds, prefs, env)
-    p_vis = jnp.zeros(ego_xy_m.shape[:2])
-    if prefs.use_epistemic:
-        c_steps = list(strided_steps(horizon, prefs.ped_term_stride))
-        v_steps = strided_steps(horizon, prefs.epistemic_stride)
-        if all(k in c_steps for k in v_steps):
-            pv = vis_blocks[np.array([c_steps.index(k) for k in v_steps])]
-        else:
-            pv = jnp.where(visibility(jnp.swapaxes(ego_xy_m[:, v_steps], 0, 1), peds, env), peds.weight, 0.0).sum(-1)
-        p_vis = full(pv, prefs.epistemic_stride)
-    return full(p_blocks, prefs.ped_term_stride), p_vis, contingency
+    c_steps = list(strided_steps(horizon, prefs.ped_term_stride))
+    v_steps = strided_steps(horizon, prefs.epistemic_stride)
+    shared = prefs.use_epistemic and all(k in c_steps for k in v_steps)
+    vis_blocks = [c_steps.index(k) for k in v_steps] if shared else []
+    p_blocks, contingency, pv = contingent_terms(ego_xy_m, ego_v_mps, peds, prefs, env, vis_blocks)
+    if shared:
+        p_vis = blocks_to_steps(pv, prefs.epistemic_stride, horizon)
+    elif prefs.use_epistemic:
+        p_vis = visibility_probability(ego_xy_m, peds, prefs, env)
+    else:
+        p_vis = jnp.zeros(ego_xy_m.shape[:2])
+    return blocks_to_steps(p_blocks, prefs.ped_term_stride, horizon), p_vis, contingency
+
+
+def blocks_to_steps(x, stride: int, horizon: int):
+    """(S, M) values of the blocks of ``stride`` steps -> (M, T): each block's value at each of its steps."""
+    return jnp.repeat(x.T, stride, axis=-1)[:, :horizon]
+
+
+def collision_log_probs(prefs: Preferences):
+    """(log P_d(o_c = 1), log P_d(o_c = 0)); log P(0) = log(1 - e^{log P(1)})."""
+    log_p1 = prefs.collision_log_prob
+    return log_p1, jnp.log1p(-jnp.exp(jnp.minimum(log_p1, -1e-6)))
 
 
 def _collided_by_step(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvParams):
@@ -272,7 +290,8 @@ def reaction_comfort(ego_v_mps, starts: np.ndarray, prefs: Preferences, env: Env
     decel = -env.ego_accel_lon_min_mps2
     n_brake = jnp.ceil(ego_v_mps[:, starts - 1, 0] / jnp.maximum(decel * env.dt_s, 1e-6))
     disc = prefs.discount ** jnp.asarray(starts, jnp.float32)
-    geometric = jnp.where(prefs.discount < 1.0, (1.0 - prefs.discount**n_brake) / jnp.maximum(1.0 - prefs.discount, 1e-6), n_brake)
+    gamma = prefs.discount
+    geometric = jnp.where(gamma < 1.0, (1.0 - gamma**n_brake) / jnp.maximum(1.0 - gamma, 1e-6), n_brake)
     return _gauss_nll(decel, 0.0, prefs.accel_lon_std_mps2) * disc * geometric
 
 
@@ -284,18 +303,19 @@ def braked_position(x0_m, y0_m, vx0_mps, vy0_mps, n_steps, env: EnvParams):
     Shapes broadcast."""
     dt, decel = env.dt_s, -env.ego_accel_lon_min_mps2
     tan_h = jnp.tan(env.ego_heading_max_rad)
-    n_stop = jnp.floor(vx0_mps / jnp.maximum(decel * dt, 1e-6))
-    j = jnp.clip(n_steps, 0.0, n_stop)
+    dv = jnp.maximum(decel * dt, 1e-6)  # speed lost per braking step
+    j = jnp.clip(n_steps, 0.0, jnp.floor(vx0_mps / dv))
     lon = lambda q: q * vx0_mps - decel * dt * 0.5 * q * (q + 1.0)  # sum of vx_i over i = 1..q
     speed_y = jnp.abs(vy0_mps)
-    held = jnp.clip(jnp.floor((vx0_mps - speed_y / jnp.maximum(tan_h, 1e-9)) / jnp.maximum(decel * dt, 1e-6)), 0.0, j)  # at |vy0|
+    held = jnp.clip(jnp.floor((vx0_mps - speed_y / jnp.maximum(tan_h, 1e-9)) / dv), 0.0, j)  # steps still at |vy0|
     lat = held * speed_y + tan_h * (lon(j) - lon(held))
     half_w = 0.5 * env.ego_width_m
     y = jnp.clip(y0_m + jnp.sign(vy0_mps) * dt * lat, env.road_right_edge_y_m + half_w, env.road_left_edge_y_m - half_w)
     return x0_m + dt * lon(j), y
 
 
-def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences, env: EnvParams):
+def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences, env: EnvParams,
+                     vis_blocks: Sequence[int] = ()):  # fmt: skip
     """Observation-aware collision risk, one (M, N) slab per collision step s (in cache at any size).
 
     For every (candidate m, particle n), the first collision step k_s at which the ego on m would see the
@@ -310,8 +330,8 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
 
     Returns the open-loop P(o_c) (S_c, M) (as ``_collided_by_step``), the contingency (M,): sum_n w_n of
     min(0, cost of reacting - cost of going on) in nats (<= 0: what being able to react saves, comfort
-    included), and the visibility sum_n w_n f_v (S_c, M) at the collision steps (for the epistemic term).
-    ego (M, T, 2)."""
+    included), and the visibility sum_n w_n f_v (len(vis_blocks), M) at the collision steps ``vis_blocks``
+    (for the epistemic term, which shares the test). ego (M, T, 2)."""
     m, horizon = ego_xy_m.shape[:2]
     n = peds.weight.shape[0]
     stride, delay = prefs.ped_term_stride, prefs.reaction_delay_steps
@@ -328,12 +348,14 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     zeros = jnp.zeros((m, n))
     t_react = jnp.full((m, n), horizon, jnp.int32)  # first step of the reaction; T: none
     x0, y0, vx0, vy0, cost_react = zeros, zeros, zeros, zeros, zeros
-    p_nom, p_vis = [], []
+    p_nom, p_vis = [], {}
     for s in range(n_s):
         ex, ey = ego[:, s, 0][:, None], ego[:, s, 1][:, None]
         px, py = peds.coll_x_m[s][None], peds.coll_y_m[s][None]
-        seen = ~geometry.hidden_by_slopes(eye[:, s, None], jnp.stack([px, py], -1), peds.coll_k_min[s], peds.coll_k_max[s])
-        p_vis.append(jnp.where(seen, w, 0.0).sum(-1))
+        ped = jnp.stack([px, py], -1)
+        seen = ~geometry.hidden_by_slopes(eye[:, s, None], ped, peds.coll_k_min[s], peds.coll_k_max[s])
+        if s in vis_blocks:
+            p_vis[s] = jnp.where(seen, w, 0.0).sum(-1)
         if s < n_b:  # a reveal here starts a reaction at react_starts[s]; keep where it starts from
             new = seen & peds.revealable[s][None] & (t_react == horizon)
             i = react_starts[s] - 1
@@ -352,10 +374,10 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
         p_nom.append(cm_nom @ w)
         gap = d[s] * (cm_br - cm_nom)
         extra = gap if s == 0 else extra + gap
-    log_p1 = prefs.collision_log_prob
-    per_oc = jnp.log1p(-jnp.exp(jnp.minimum(log_p1, -1e-6))) - log_p1  # nats per unit of discounted o_c
+    log_p1, log_p0 = collision_log_probs(prefs)
+    per_oc = log_p0 - log_p1  # nats per unit of discounted o_c
     saving = jnp.minimum(per_oc * extra + cost_react, 0.0)  # (M, N): 0 where going on is cheaper
-    return jnp.stack(p_nom), saving @ w, jnp.stack(p_vis)
+    return jnp.stack(p_nom), saving @ w, jnp.stack([p_vis[s] for s in vis_blocks]) if vis_blocks else None
 
 
 def bernoulli_entropy(p):
@@ -380,9 +402,8 @@ def step_terms(ego_xy_m, ego_v_mps, ego_a_mps2, peds: PedFeatures, prefs: Prefer
     else:
         p_coll, p_vis = pedestrian_probabilities(ego_xy_m, peds, prefs, env)
         terms["contingency"] = jnp.zeros_like(p_coll)
-    # -E[log P_d(o_c)] = -(p log P(1) + (1 - p) log P(0)); log P(0) = log(1 - e^{log P(1)})
-    log_p1 = prefs.collision_log_prob
-    log_p0 = jnp.log1p(-jnp.exp(jnp.minimum(log_p1, -1e-6)))
+    # -E[log P_d(o_c)] = -(p log P(1) + (1 - p) log P(0))
+    log_p1, log_p0 = collision_log_probs(prefs)
     terms["collision"] = -(p_coll * log_p1 + (1.0 - p_coll) * log_p0)
     terms["epistemic"] = prefs.epistemic_weight * bernoulli_entropy(p_vis)
     return {name: terms[name] if getattr(prefs, SWITCHES[name]) else jnp.zeros_like(terms[name]) for name in TERMS}
