@@ -121,6 +121,7 @@ def batch_rows(task: BatchTask, result: Mapping, label: str) -> list[dict]:
             "collided": bool(o["collided"][j]), "passed": bool(o["passed"][j]), "timed_out": bool(o["timed_out"][j]),
             "pass_time_s": o["pass_time_s"][j], "min_distance_m": o["min_distance_m"][j],
             "min_ttc_s": o["min_ttc_s"][j], "n_steps": int(o["n_steps"][j]), "ped_mode": MODE_NAMES[int(o["ped_mode"][j])],
+            **{k: o[k][j] for k in store.LANE_AND_CENTRE_COLUMNS},
             "mean_plan_ms": round(float(result["mean_plan_ms"]), 4), "batch_size": task.batch_size,
         })  # fmt: skip
     return store.canonical(rows)

@@ -10,6 +10,12 @@ Per episode (``rollout.outcome`` and ``rollout.metrics``; a row of episodes.csv)
 - ``pass_time_s``: time to the goal line, nan unless ``passed``.
 - ``min_distance_m``: the smallest distance from the ego's footprint to the pedestrian (inf without one).
 - ``min_ttc_s``: the smallest time to collision (capped); ``n_steps``: agent steps the episode ran.
+- ``min_centre_distance_m``: the smallest distance from the ego's centre to the pedestrian (inf without
+  one): the paper's MD, which is centre to centre (``scenario.ped_centre_distance_m``).
+- ``max_y_m``: the largest y of the ego's centre (the ego lane is centred on y = 0, y to the left).
+- ``oncoming_lane_s``: the time the ego's centre spends beyond the line between its lane and the
+  oncoming one (y > ``scenario.lane_line_y_m`` = road_right_edge_y_m + lane_width_m, 1.75 m by
+  default): dt_s x the steps that end there.
 
 Per set of episodes (``summarize``; a mode's entry of summary.json, a row of a table):
 
@@ -19,6 +25,9 @@ Per set of episodes (``summarize``; a mode's entry of summary.json, a row of a t
   mean and standard error over its population, which ``DEFINITIONS`` gives (every summary.json
   records that text as ``definitions``).
 - ``n_episodes``, ``n_collided``, ``n_reached_goal`` (runs that ``passed``), ``n_timed_out``.
+- ``min_centre_distance_m`` (MD's population), ``max_y_m``, ``oncoming_lane_s`` (every run): mean and
+  standard error as well; not in the tables. ``None`` for rows without the column (an episodes.csv
+  written before it existed).
 - ``"all"`` (``POOLED``): the runs of the five behaviour modes together.
 """
 
@@ -43,6 +52,8 @@ DEFINITIONS = """Populations (the paper says "successful runs" for PT, MD and TT
 - MD, TTC: successful runs = runs without a collision (PR's population, timed-out runs included).
   MD ignores runs without a pedestrian (distance inf, mode ``none``); TTC is capped at 10 s (a run with
   no pedestrian, or one never on a collision course, has TTC = cap), as the paper's saturated values show.
+- min_centre_distance_m (the paper's MD, centre to centre; MD above is from the ego's footprint): MD's
+  population. max_y_m, oncoming_lane_s (the ego's use of the oncoming lane): every run.
 
 Standard error = sample standard deviation (ddof = 1) / sqrt(n); for a rate p that is sqrt(p(1-p)/(n-1)).
 A metric with no run in its population is ``None`` (the paper's table prints it as "-"); one run gives
@@ -80,6 +91,18 @@ def summarize(rows: Sequence[Mapping], ttc_cap_s: float = TTC_CAP_S) -> dict:
         "pass_time_s": mean_se(_col(rows, "pass_time_s")[reached]),
         "min_distance_m": mean_se(dist[ok & np.isfinite(dist)]),
         "min_ttc_s": mean_se(ttc[ok]),
+        **_lane_and_centre(rows, ok),
+    }
+
+
+def _lane_and_centre(rows: Sequence[Mapping], ok: np.ndarray) -> dict:
+    """mean_se of min_centre_distance_m (MD's population), max_y_m and oncoming_lane_s (every run);
+    None for a column the rows lack."""
+    has = lambda key: all(key in r for r in rows)
+    centre = _col(rows, "min_centre_distance_m") if has("min_centre_distance_m") else None
+    return {
+        "min_centre_distance_m": None if centre is None else mean_se(centre[ok & np.isfinite(centre)]),
+        **{k: mean_se(_col(rows, k)) if has(k) else None for k in ("max_y_m", "oncoming_lane_s")},
     }
 
 

@@ -72,15 +72,20 @@ def episode(key, agent: Agent, env: EnvParams, *, keep_info: bool = True, max_st
 
 def metrics(ep: Episode, env: EnvParams) -> dict:
     """Outcome of one episode: collided, passed (reached the goal line), timed_out, pass_time_s (nan
-    unless passed), min_distance_m (inf without a pedestrian), min_ttc_s (capped), n_steps; each a
-    scalar, named as in the glossary of ``aifdrive.evaluation.metrics``."""
+    unless passed), min_distance_m (footprint; inf without a pedestrian), min_ttc_s (capped), n_steps,
+    min_centre_distance_m (inf without a pedestrian), max_y_m, oncoming_lane_s; each a scalar, named as
+    in the glossary of ``aifdrive.evaluation.metrics``."""
     s = ep.state
     alive = ep.alive
     collided = jnp.any(s.collided & alive)
     passed = jnp.any(s.reached_goal & alive)
     n_steps = jnp.sum(alive) - 1  # steps taken
     dist = jax.vmap(scenario.ped_distance_m, in_axes=(0, 0, None))(s.ego_xy_m, s.ped, env)
+    centre = jax.vmap(scenario.ped_centre_distance_m)(s.ego_xy_m, s.ped)
     ttc = jax.vmap(scenario.ttc_s, in_axes=(0, None))(s, env)
+    y = s.ego_xy_m[:, 1]
+    # a step counts dt_s when the state it ends in is beyond the line (the initial state ends no step)
+    beyond = (y > scenario.lane_line_y_m(env)) & alive & (jnp.arange(y.shape[0]) > 0)
     return {
         "collided": collided,
         "passed": passed,
@@ -89,6 +94,9 @@ def metrics(ep: Episode, env: EnvParams) -> dict:
         "min_distance_m": jnp.min(jnp.where(alive, dist, jnp.inf)),
         "min_ttc_s": jnp.min(jnp.where(alive, ttc, env.ttc_cap_s)),
         "n_steps": n_steps,
+        "min_centre_distance_m": jnp.min(jnp.where(alive, centre, jnp.inf)),
+        "max_y_m": jnp.max(jnp.where(alive, y, -jnp.inf)),
+        "oncoming_lane_s": jnp.sum(beyond) * env.dt_s,
     }
 
 
@@ -102,18 +110,24 @@ def outcome(key, agent: Agent, env: EnvParams, *, max_steps: int | None = None) 
     obs0, s0, k_init, k_loop = start(key, env)
     keys = jax.random.split(k_loop, n)
 
+    line_y_m = scenario.lane_line_y_m(env)
+
+    def running(s):  # this state's terms of the running minima / maximum: (footprint, ttc, centre, y)
+        return (scenario.ped_distance_m(s.ego_xy_m, s.ped, env), scenario.ttc_s(s, env),
+                scenario.ped_centre_distance_m(s.ego_xy_m, s.ped), s.ego_xy_m[1])  # fmt: skip
+
     def body(carry):
-        obs, s, a_state, _, t, min_d, min_ttc = carry
+        obs, s, a_state, _, t, (min_d, min_ttc, min_c, max_y), n_beyond = carry
         k_act, k_step = jax.random.split(keys[t])
         action, a_state, _ = agent.act(k_act, a_state, obs, agent.params)
         obs, s, _, term, trunc, _ = scenario.step(k_step, s, action, env)
-        min_d = jnp.minimum(min_d, scenario.ped_distance_m(s.ego_xy_m, s.ped, env))
-        min_ttc = jnp.minimum(min_ttc, scenario.ttc_s(s, env))
-        return obs, s, a_state, term | trunc, t + 1, min_d, min_ttc
+        d, ttc, c, y = running(s)
+        best = (jnp.minimum(min_d, d), jnp.minimum(min_ttc, ttc), jnp.minimum(min_c, c), jnp.maximum(max_y, y))
+        return obs, s, a_state, term | trunc, t + 1, best, n_beyond + (y > line_y_m)
 
     init = (obs0, s0, agent.init(k_init, agent.params), jnp.array(False), jnp.array(0, jnp.int32),
-            scenario.ped_distance_m(s0.ego_xy_m, s0.ped, env), scenario.ttc_s(s0, env))  # fmt: skip
-    _, s, _, _, t, min_d, min_ttc = jax.lax.while_loop(lambda c: ~c[3] & (c[4] < n), body, init)
+            running(s0), jnp.array(0, jnp.int32))  # fmt: skip
+    _, s, _, _, t, (min_d, min_ttc, min_c, max_y), n_beyond = jax.lax.while_loop(lambda c: ~c[3] & (c[4] < n), body, init)
     return {  # reached_goal already excludes a collision (scenario.step)
         "collided": s.collided,
         "passed": s.reached_goal,
@@ -122,4 +136,7 @@ def outcome(key, agent: Agent, env: EnvParams, *, max_steps: int | None = None) 
         "min_distance_m": min_d,
         "min_ttc_s": min_ttc,
         "n_steps": t,
+        "min_centre_distance_m": min_c,
+        "max_y_m": max_y,
+        "oncoming_lane_s": n_beyond * env.dt_s,
     }

@@ -27,9 +27,11 @@ import numpy as np
 
 from aifdrive import io as aio
 
+# the paper's MD (centre to centre) and the ego's use of the oncoming lane (metrics' glossary)
+LANE_AND_CENTRE_COLUMNS = ("min_centre_distance_m", "max_y_m", "oncoming_lane_s")
 COLUMNS = (
     "agent", "mode", "episode", "seed", "collided", "passed", "timed_out", "pass_time_s",
-    "min_distance_m", "min_ttc_s", "n_steps", "ped_mode", "mean_plan_ms", "batch_size",
+    "min_distance_m", "min_ttc_s", "n_steps", "ped_mode", *LANE_AND_CENTRE_COLUMNS, "mean_plan_ms", "batch_size",
 )  # fmt: skip
 TEXT_COLUMNS = {"agent", "mode", "ped_mode"}
 INT_COLUMNS = {"episode", "seed", "collided", "passed", "timed_out", "n_steps", "batch_size"}
@@ -95,10 +97,17 @@ def write_batch(run_dir: Path, rows: Sequence[Mapping]) -> Path:
 
 
 def read_batches(run_dir: Path) -> list[dict]:
-    """Every episode of the finished batches (temporary files, named ``.*``, are not batches)."""
+    """Every episode of the finished batches (temporary files, named ``.*``, are not batches). Raises
+    RunMismatch for a batch file without every column of ``COLUMNS`` (written by an older version):
+    its episodes cannot be merged with new ones."""
     rows: dict[tuple, dict] = {}
     for p in sorted((Path(run_dir) / "batches").glob("[!.]*.csv")):
-        for r in csv_to_rows(p.read_text(encoding="utf-8")):
+        text = p.read_text(encoding="utf-8")
+        missing = [c for c in COLUMNS if c not in next(csv.reader(io.StringIO(text)), [])]
+        if missing:
+            raise RunMismatch(f"{p} has no column {', '.join(missing)} (written by an older aifdrive); finish that "
+                              "run with its revision (manifest.json git_revisions) or use another --out")  # fmt: skip
+        for r in csv_to_rows(text):
             rows.setdefault((r["mode"], r["episode"]), r)
     return list(rows.values())
 

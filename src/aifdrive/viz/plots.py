@@ -10,13 +10,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from aifdrive.world import scenario  # noqa: E402
 from aifdrive.world.params import EnvParams  # noqa: E402
 
 
 def draw_road(ax, env: EnvParams, x_range=(-30.0, 45.0)) -> None:
     """Road edges, lane line, truck and goal line on a top-down axis [m]."""
     x0, x1 = x_range
-    lane_top = env.road_right_edge_y_m + env.lane_width_m
+    lane_top = float(scenario.lane_line_y_m(env))
     ax.axhspan(env.road_right_edge_y_m, env.road_left_edge_y_m, color="0.92", zorder=0)
     for y, style in ((env.road_right_edge_y_m, "-"), (env.road_left_edge_y_m, "-"), (lane_top, "--")):
         ax.plot([x0, x1], [y, y], style, color="0.5", lw=1, zorder=1)

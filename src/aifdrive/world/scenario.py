@@ -63,6 +63,18 @@ def ped_distance_m(ego_xy_m, ped: PedState, params: EnvParams):
     return jnp.where(ped.exists, d, jnp.inf)
 
 
+def ped_centre_distance_m(ego_xy_m, ped: PedState):
+    """Distance [m] from the ego centre to the pedestrian point (inf when there is none): the paper's
+    MD; the harness's ``min_distance_m`` uses the footprint (``ped_distance_m``)."""
+    d = jnp.linalg.norm(ped_xy(ped) - ego_xy_m, axis=-1)
+    return jnp.where(ped.exists, d, jnp.inf)
+
+
+def lane_line_y_m(params: EnvParams):
+    """y [m] of the line between the ego lane and the oncoming lane (the ego lane's left edge)."""
+    return params.road_right_edge_y_m + params.lane_width_m
+
+
 def ttc_s(state: EnvState, params: EnvParams):
     """Time-to-collision [s] at current velocities, capped at ``ttc_cap_s`` (the cap when there is no pedestrian)."""
     ped = state.ped
