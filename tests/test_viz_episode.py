@@ -34,7 +34,7 @@ def test_run_writes_the_record_and_the_pictures(run_dir):
     assert iio.imread(out / "episode.gif").shape[0] == len(rows)  # one frame per row
     assert iio.imread(out / "episode.png").ndim == 3
     s = json.loads((out / "config.json").read_text())["summary"]
-    assert s["outcome"] in output and s["ped_mode"] in output
+    assert output.startswith("active_inference, sudden_appearance") and s["outcome"] in output and s["ped_mode"] in output
 
 
 def test_the_summary_agrees_with_the_trace(run_dir):

@@ -81,38 +81,50 @@ def simulate(
 
 @app.command()
 def run(
+    agent: str = typer.Option("active_inference", help=f"agent: {', '.join(AGENTS)}"),
     mode: Mode = typer.Option("random", help="pedestrian behaviour mode"),
     seed: int = typer.Option(0, min=0, help="episode seed"),
-    rho_h: float = typer.Option(0.3, "--rho-h", help="hypothesis injection ratio rho_H in [0, 1]"),
-    b0: float = typer.Option(0.8, help="initial presence belief B0(z_p) in [0, 1]"),
-    particles: int = typer.Option(100, help="N, belief particles"),
-    policies: int = typer.Option(100, help="M, candidate policies per CEM iteration"),
+    rho_h: Optional[float] = typer.Option(None, "--rho-h", help="active_inference: hypothesis injection ratio rho_H in [0, 1] [default: 0.3]"),
+    b0: Optional[float] = typer.Option(None, help="active_inference: initial presence belief B0(z_p) in [0, 1] [default: 0.8]"),
+    particles: Optional[int] = typer.Option(None, help="active_inference: N, belief particles [default: 100]"),
+    policies: Optional[int] = typer.Option(None, help="the planners (all but ppo_lstm): M, candidate policies per CEM iteration [default: 100]"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", help="agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"),
     out: Path = typer.Option(Path("runs/run"), help="output folder"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help="world parameter override NAME=VALUE (repeatable)"),
-    gif: bool = typer.Option(True, help="write episode.gif (with the particles drawn)"),
+    gif: bool = typer.Option(True, help="write episode.gif (with what the agent has drawn: particles, plan, B_t gauge)"),
 ) -> None:
-    """Run one episode of the active-inference agent: print the outcome, write trace.csv, config.json,
-    episode.png (trajectory, speed, B_t(z_p)) and episode.gif."""
-    from aifdrive.agents import active_inference
+    """Run one episode of an agent: print the outcome, write trace.csv, config.json, episode.png
+    (trajectory, speed, B_t(z_p) or the actions) and episode.gif. An option that does not apply to the
+    agent (e.g. --b0 for ppo_lstm) ends with exit code 2."""
+    from aifdrive.evaluation import run as run_lib
     from aifdrive.evaluation import simulate as sim
-    from aifdrive.evaluation import single
+    from aifdrive.evaluation import single, spec
     from aifdrive.viz import episode
 
     try:  # every input is checked before anything runs
+        if agent not in AGENTS:
+            raise ValueError(f"--agent must be one of {', '.join(AGENTS)}; got {agent!r}")
         overrides = parse_overrides(param)
         env, seed = sim.check_inputs(mode.value, seed, out, overrides)
-        agent = active_inference.make(env, rho_h=rho_h, b0=b0, n_particles=particles, n_policies=policies,
-                                      n_elites=max(1, policies // 10))  # fmt: skip
+        extra = spec.parse_set(set_)
+        options = [(o, k, v) for o, k, v in (("--rho-h", "rho_h", rho_h), ("--b0", "b0", b0),
+                   ("--particles", "n_particles", particles), ("--policies", "n_policies", policies)) if v is not None]  # fmt: skip
+        if policies is not None and "n_elites" not in extra:  # elites: a tenth of the policies, as by default
+            options.append(("--policies", "n_elites", max(1, policies // 10)))
+        agent_ = single.make_agent(agent, env, options, extra)
     except ValueError as err:
         raise _bad_input(err) from None
-    rec = single.run_episode(agent, env, seed)
-    config = {"agent": agent.name, "mode": mode.value, "seed": seed, "agent_params": agent.params.to_dict()}
+    rec = single.run_episode(agent_, env, seed)
+    params, digest = run_lib.params_record(agent_)
+    config = {"agent": agent_.name, "mode": mode.value, "seed": seed, "overrides": {k: v for _, k, v in options} | extra,
+              **({"agent_params": params} if params is not None else {"agent_params_digest": digest})}  # fmt: skip
     s = single.write_episode(rec, env, out, config)
-    episode.write_pictures(rec, env, out, title=f"{agent.name}: {s['outcome']}", gif=gif)
+    episode.write_pictures(rec, env, out, title=f"{agent_.name}: {s['outcome']}", gif=gif)
     pt = f"pass time {s['pass_time_s']:.1f} s" if s["passed"] else "no pass"
     typer.echo(
-        f"{mode.value} ({s['ped_mode']}) seed {seed}: {s['outcome']}, {pt}, min distance {s['min_distance_m']:.2f} m, "
-        f"min TTC {s['min_ttc_s']:.2f} s, planning {s['mean_plan_ms']:.1f} ms/step (compile {s['compile_s']:.0f} s) -> {out}"
+        f"{agent_.name}, {mode.value} ({s['ped_mode']}) seed {seed}: {s['outcome']}, {pt}, "
+        f"min distance {s['min_distance_m']:.2f} m, min TTC {s['min_ttc_s']:.2f} s, "
+        f"act {s['mean_plan_ms']:.1f} ms/step (compile {s['compile_s']:.0f} s) -> {out}"
     )
 
 

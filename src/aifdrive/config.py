@@ -52,15 +52,23 @@ def replace(obj, **changes):
 ALIASES = {"particles": "n_particles", "policies": "n_policies"}
 
 
+class UnknownParameter(ValueError):
+    """An override that names no parameter of the agent; ``name`` as it was given."""
+
+    def __init__(self, name: str, agent: str = "agent"):
+        super().__init__(f"unknown {agent} parameter {name!r}")
+        self.name = name
+
+
 def route_overrides(params, groups: tuple, overrides: dict):
     """Set each override (a field name, or one of ``ALIASES``) on the sub-parameter group of ``params``
     (one of ``groups``, each a field of ``params``) that has a field of that name."""
     by_group = {g: {} for g in groups}
-    for key, value in overrides.items():
-        key = ALIASES.get(key, key)
+    for given, value in overrides.items():
+        key = ALIASES.get(given, given)
         owner = [g for g in groups if key in {f.name for f in fields(getattr(params, g))}]
         if not owner:
-            raise ValueError(f"unknown agent parameter {key!r}")
+            raise UnknownParameter(given)
         by_group[owner[0]][key] = value
     return replace(params, **{g: replace(getattr(params, g), **kw) for g, kw in by_group.items() if kw})
 

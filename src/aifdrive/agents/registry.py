@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from aifdrive.agents.base import Agent
+from aifdrive.config import UnknownParameter
 from aifdrive.world.params import EnvParams
 
 
@@ -27,6 +28,9 @@ def _rule_based(env, **kw):
 def _ppo_lstm(env, **kw):
     from aifdrive.agents import ppo_lstm
 
+    unknown = [k for k in kw if k != "checkpoint_dir"]  # its one parameter; a bad one is a ValueError, as for the others
+    if unknown:
+        raise UnknownParameter(unknown[0], "ppo_lstm")
     return ppo_lstm.make(env, **kw)
 
 

@@ -11,12 +11,15 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Mapping, Sequence
 
 import jax
 import numpy as np
 
 from aifdrive import io as aio
+from aifdrive.agents import registry
 from aifdrive.agents.base import Agent
+from aifdrive.config import UnknownParameter
 from aifdrive.evaluation import rollout, trace
 from aifdrive.world import scenario
 from aifdrive.world.params import MODE_NAMES, EnvParams
@@ -31,6 +34,25 @@ class EpisodeRecord:
     episode: rollout.Episode
     plan_ms: np.ndarray
     compile_s: float
+
+
+def make_agent(name: str, env: EnvParams, options: Sequence[tuple[str, str, Any]] = (),
+               extra: Mapping[str, Any] | None = None) -> Agent:  # fmt: skip
+    """The agent ``name`` (``agents.registry``) for ``env``, with the overrides ``options``, triples
+    (the option that set it, parameter, value), then ``extra`` (``--set KEY=VALUE``). ValueError naming
+    the option when the agent has no such parameter (e.g. ``--b0`` for ppo_lstm), or when an option and
+    ``extra`` set one parameter."""
+    extra = dict(extra or {})
+    given = {param: label for label, param, _ in options}
+    for param, label in given.items():
+        if param in extra:
+            raise ValueError(f"{label} and --set {param} both set {param}; give one of them")
+    try:
+        return registry.make(name, env, **{param: value for _, param, value in options}, **extra)
+    except UnknownParameter as err:
+        if err.name in given:
+            raise ValueError(f"{given[err.name]} does not apply to agent {name} (it has no parameter {err.name})") from None
+        raise
 
 
 def run_episode(agent: Agent, env: EnvParams, seed: int) -> EpisodeRecord:

@@ -129,16 +129,30 @@ def render_frame(state, params: EnvParams, overlay: Overlay | Mapping | None = N
 
 
 def agent_overlay(state, info: Mapping, env: EnvParams) -> Overlay | None:
-    """The overlay of one step of an agent with a particle belief (None for one without): particles
-    weighted by weight x presence, seen when present and visible from the ego's eye, the plan and B_t."""
+    """The overlay of one step of an agent, from what its info has. With a particle belief (active
+    inference): particles weighted by weight x presence, seen when present and visible from the ego's eye,
+    the plan and B_t. A planner without a belief (reactive, rule-based): the plan, the pedestrian it
+    tracks (while it sees it) and the rule's speed cap where one holds. None for an agent with neither
+    (PPO-LSTM)."""
     if "particles_xy" not in info:
-        return None
+        return _planner_overlay(info) if "planned_xy" in info else None
     pxy = jnp.asarray(info["particles_xy"])
     z = np.asarray(info["particles_z"])
     vis = np.asarray(scenario.visible(jnp.asarray(state.ego_xy_m), pxy, env)) & (z > 0)
     return Overlay(particles_xy=np.asarray(pxy), particles_w=np.asarray(info["particles_weight"]) * z,
                    particles_visible=vis, plan_xy=np.asarray(info["planned_xy"]),
                    belief=float(info["presence_belief"]))  # fmt: skip
+
+
+NO_CAP_MPS = 1e3  # the reactive agent's info reports "no speed cap" as this
+
+
+def _planner_overlay(info: Mapping) -> Overlay:
+    tracked = bool(np.asarray(info.get("ped_tracked", False)))
+    cap = float(np.asarray(info.get("speed_cap_mps", NO_CAP_MPS)))
+    return Overlay(particles_xy=np.asarray(info["ped_track_xy"]).reshape(1, 2) if tracked else None,
+                   particles_visible=np.ones(1, bool), plan_xy=np.asarray(info["planned_xy"]),
+                   caption=f"speed cap {cap:.1f} m/s" if cap < NO_CAP_MPS else None)  # fmt: skip
 
 
 def episode_frames(states, infos: Mapping, env: EnvParams) -> list[np.ndarray]:

@@ -1,5 +1,6 @@
 """The pictures of one recorded agent episode (``aifdrive run``): episode.png (trajectory, speed and
-B_t(z_p) over time) and episode.gif (the world with the agent's particles, plan and belief gauge)."""
+B_t(z_p) over time, or the actions for an agent without a belief) and episode.gif (the world with what
+the agent has to show: particles, plan and belief gauge; see ``animation.agent_overlay``)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ def write_pictures(rec: single.EpisodeRecord, env: EnvParams, out_dir: Path | st
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = single.trace_rows(rec, env)
     cols = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    if np.all(np.isnan(cols["presence_belief"])):  # an agent without a belief: its panel shows the actions
+        del cols["presence_belief"]
     paths = [out_dir / "episode.png"]
     plots.episode_figure(cols, env, paths[0], title=title)
     if gif:

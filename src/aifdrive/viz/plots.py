@@ -34,7 +34,8 @@ def episode_figure(trace: dict, env: EnvParams, path: Path | str, title: str = "
     """PNG of one episode: trajectory (top), speed and B_t(z_p) over time (bottom).
 
     ``trace`` holds per-step arrays: t_s, ego_x_m, ego_y_m, ego_vx_mps, ego_vy_mps, ped_x_m, ped_y_m,
-    ped_exists, collided, and optionally presence_belief.
+    ped_exists, collided, and optionally presence_belief (else action_lon_mps2 / action_lat_mps2 are drawn
+    in its place, when given).
     """
     t = np.asarray(trace["t_s"])
     fig = plt.figure(figsize=(9, 6.5))
@@ -58,15 +59,22 @@ def episode_figure(trace: dict, env: EnvParams, path: Path | str, title: str = "
     ax_v.set_ylabel("speed [m/s]")
     ax_v.grid(alpha=0.3)
     ax_b = fig.add_subplot(2, 2, 4)
-    if "presence_belief" in trace:
-        ax_b.plot(t, trace["presence_belief"], color="tab:orange")
-        seen = np.asarray(trace.get("ped_visible", np.zeros_like(t))) > 0
-        if seen.any():
-            ax_b.axvline(t[np.argmax(seen)], color="0.4", ls="--", lw=1, label="pedestrian seen")
-            ax_b.legend(fontsize=8)
-    ax_b.set_ylim(-0.02, 1.02)
+    seen = np.asarray(trace.get("ped_visible", np.zeros_like(t))) > 0
+    if "presence_belief" not in trace and "action_lon_mps2" in trace:  # an agent without a belief: its actions
+        acted = slice(0, max(len(t) - 1, 1))  # no action is taken in the final state
+        ax_b.plot(t[acted], np.asarray(trace["action_lon_mps2"])[acted], color="tab:green", label="longitudinal")
+        ax_b.plot(t[acted], np.asarray(trace["action_lat_mps2"])[acted], color="tab:purple", ls="--", label="lateral")
+        ax_b.set_ylabel("action [m/s$^2$]")
+    else:
+        if "presence_belief" in trace:
+            ax_b.plot(t, trace["presence_belief"], color="tab:orange")
+        ax_b.set_ylim(-0.02, 1.02)
+        ax_b.set_ylabel("presence belief $B_t(z_p)$")
+    if seen.any():
+        ax_b.axvline(t[np.argmax(seen)], color="0.4", ls="--", lw=1, label="pedestrian seen")
+    if ax_b.get_legend_handles_labels()[0]:
+        ax_b.legend(fontsize=8)
     ax_b.set_xlabel("time [s]")
-    ax_b.set_ylabel("presence belief $B_t(z_p)$")
     ax_b.grid(alpha=0.3)
     for ax in (ax_v, ax_b):
         if hit.size:
