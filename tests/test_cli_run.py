@@ -74,6 +74,7 @@ def test_options_reach_the_active_inference_agent(tmp_path, monkeypatch):
         (["--b0", "0.2", "--set", "b0=0.5"], "--b0 and --set b0 both set b0"),
         (["--agent", "cruise"], "--agent must be one of reactive, rule_based, ppo_lstm, active_inference"),
         (["--b0", "1.5"], "b0 must be in [0.0, 1.0]"),
+        (["--agent", "ppo_lstm", "--set", "checkpoint_dir=/nonexistent"], "no PPO-LSTM policy at /nonexistent"),
     ],
 )
 def test_options_that_do_not_apply_exit_2_before_anything_is_written(tmp_path, args, needle):

@@ -84,14 +84,14 @@ def run(
     agent: str = typer.Option("active_inference", help=f"agent: {', '.join(AGENTS)}"),
     mode: Mode = typer.Option("random", help="pedestrian behaviour mode"),
     seed: int = typer.Option(0, min=0, help="episode seed"),
-    rho_h: Optional[float] = typer.Option(None, "--rho-h", help="active_inference: hypothesis injection ratio rho_H in [0, 1] [default: 0.3]"),
-    b0: Optional[float] = typer.Option(None, help="active_inference: initial presence belief B0(z_p) in [0, 1] [default: 0.8]"),
+    rho_h: Optional[float] = typer.Option(None, "--rho-h", help="active_inference: rho_H in [0, 1] [default: 0.3]"),
+    b0: Optional[float] = typer.Option(None, help="active_inference: initial belief B0(z_p) in [0, 1] [default: 0.8]"),
     particles: Optional[int] = typer.Option(None, help="active_inference: N, belief particles [default: 100]"),
-    policies: Optional[int] = typer.Option(None, help="the planners (all but ppo_lstm): M, candidate policies per CEM iteration [default: 100]"),
-    set_: Optional[List[str]] = typer.Option(None, "--set", help="agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"),
+    policies: Optional[int] = typer.Option(None, help="planners (not ppo_lstm): M, policies per CEM iteration [default: 100]"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", help="agent parameter override KEY=VALUE (repeatable)"),
     out: Path = typer.Option(Path("runs/run"), help="output folder"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help="world parameter override NAME=VALUE (repeatable)"),
-    gif: bool = typer.Option(True, help="write episode.gif (with what the agent has drawn: particles, plan, B_t gauge)"),
+    gif: bool = typer.Option(True, help="write episode.gif (with the agent's particles, plan, B_t gauge where it has them)"),
 ) -> None:
     """Run one episode of an agent: print the outcome, write trace.csv, config.json, episode.png
     (trajectory, speed, B_t(z_p) or the actions) and episode.gif. An option that does not apply to the
@@ -112,11 +112,12 @@ def run(
         if policies is not None and "n_elites" not in extra:  # elites: a tenth of the policies, as by default
             options.append(("--policies", "n_elites", max(1, policies // 10)))
         agent_ = single.make_agent(agent, env, options, extra)
-    except ValueError as err:
+    except (ValueError, FileNotFoundError) as err:  # FileNotFoundError: --set checkpoint_dir=... of ppo_lstm
         raise _bad_input(err) from None
     rec = single.run_episode(agent_, env, seed)
     params, digest = run_lib.params_record(agent_)
-    config = {"agent": agent_.name, "mode": mode.value, "seed": seed, "overrides": {k: v for _, k, v in options} | extra,
+    config = {"agent": agent_.name, "mode": mode.value, "seed": seed,
+              "overrides": {k: v for _, k, v in options} | extra,
               **({"agent_params": params} if params is not None else {"agent_params_digest": digest})}  # fmt: skip
     s = single.write_episode(rec, env, out, config)
     episode.write_pictures(rec, env, out, title=f"{agent_.name}: {s['outcome']}", gif=gif)

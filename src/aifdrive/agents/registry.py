@@ -28,7 +28,7 @@ def _rule_based(env, **kw):
 def _ppo_lstm(env, **kw):
     from aifdrive.agents import ppo_lstm
 
-    unknown = [k for k in kw if k != "checkpoint_dir"]  # its one parameter; a bad one is a ValueError, as for the others
+    unknown = [k for k in kw if k != "checkpoint_dir"]  # its one parameter; refused like the others' unknown ones
     if unknown:
         raise UnknownParameter(unknown[0], "ppo_lstm")
     return ppo_lstm.make(env, **kw)

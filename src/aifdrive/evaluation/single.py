@@ -51,7 +51,7 @@ def make_agent(name: str, env: EnvParams, options: Sequence[tuple[str, str, Any]
         return registry.make(name, env, **{param: value for _, param, value in options}, **extra)
     except UnknownParameter as err:
         if err.name in given:
-            raise ValueError(f"{given[err.name]} does not apply to agent {name} (it has no parameter {err.name})") from None
+            raise ValueError(f"{given[err.name]} does not apply to agent {name} (no parameter {err.name})") from None
         raise
 
 
