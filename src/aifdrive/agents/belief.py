@@ -436,8 +436,8 @@ def update_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: B
 
 
 def presence_probability(belief: Belief):
-    """B_t(z_p) = sum_n w_n z_n (scalar)."""
-    return jnp.sum(jnp.exp(belief.log_w) * belief.z)
+    """B_t(z_p) = sum_n w_n z_n (scalar), clipped to [0, 1]: the float32 sum can pass 1 by an ulp."""
+    return jnp.clip(jnp.sum(jnp.exp(belief.log_w) * belief.z), 0.0, 1.0)
 
 
 def pedestrian_estimate(belief: Belief):
