@@ -8,17 +8,32 @@ from __future__ import annotations
 
 import enum
 import inspect
-from dataclasses import fields
 from pathlib import Path
 from typing import List, NamedTuple, Optional, get_type_hints
 
 import typer
+from typer.core import TyperGroup
 
 from aifdrive.agents.registry import AGENTS
 from aifdrive.evaluation.batch import DEFAULT_BATCH
-from aifdrive.world.params import MODE_NAMES, EnvParams
+from aifdrive.world.params import MODE_NAMES
+
+
+class _OneLineErrors(TyperGroup):
+    """Click's usage errors (an unknown command or option, a wrong type, a value out of its range) as
+    one line and exit code 2, like every other bad input, instead of usage, hint and a panel."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except Exception as err:  # click's UsageError: typer vendors click, so match it by its shape
+            if getattr(err, "exit_code", None) != 2 or not hasattr(err, "format_message"):
+                raise
+            raise _bad_input(ValueError(err.format_message())) from None
+
 
 app = typer.Typer(
+    cls=_OneLineErrors,
     help="Active-inference driving past an occluded pedestrian (HRI '26), in JAX.",
     add_completion=False,
     no_args_is_help=True,
@@ -34,24 +49,24 @@ def _main() -> None:
 
 
 def parse_overrides(items: list[str] | None) -> dict:
-    """``["dt_s=0.05", "max_steps=200"]`` -> ``{"dt_s": 0.05, "max_steps": 200}`` (world parameter names)."""
-    types = {f.name: f.type for f in fields(EnvParams)}
+    """``["dt_s=0.05", "max_steps=200"]`` -> ``{"dt_s": 0.05, "max_steps": 200}``: only split and convert
+    (``spec.parse_value``); names, types and ranges are checked by ``spec.world_items``."""
+    from aifdrive.evaluation.spec import parse_value
+
     out: dict = {}
     for item in items or []:
         name, sep, value = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
+        if not sep or not name.strip():
             raise ValueError(f"--param must look like NAME=VALUE; got {item!r}")
-        if name == "mode":
-            raise ValueError("set the mode with --mode, not --param")
-        if name not in types:
-            raise ValueError(f"unknown world parameter {name!r}; see the fields of aifdrive.world.params.EnvParams")
-        try:
-            out[name] = int(value) if types[name] in (int, "int") else float(value)
-        except ValueError:
-            kind = "an integer" if types[name] in (int, "int") else "a number"
-            raise ValueError(f"--param {name} must be {kind}; got {value!r}") from None
+        out[name.strip()] = parse_value(value)
     return out
+
+
+def _world(items: list[str] | None, mode_hint: str) -> dict:
+    """-p NAME=VALUE items as checked world overrides; ``mode_hint`` says where this command sets the mode."""
+    from aifdrive.evaluation.spec import world_items
+
+    return dict(world_items(parse_overrides(items), mode_hint=mode_hint))
 
 
 def _bad_input(err: Exception) -> typer.Exit:
@@ -72,7 +87,7 @@ def simulate(
     from aifdrive.evaluation import simulate as sim
 
     try:  # every input is checked before anything runs
-        overrides = parse_overrides(param)
+        overrides = _world(param, "set it with --mode")
         sim.check_inputs(mode.value, seed, out, overrides)
     except ValueError as err:
         raise _bad_input(err) from None
@@ -99,7 +114,7 @@ def run(
     from aifdrive.viz import episode
 
     try:  # every input is checked before anything runs
-        overrides = parse_overrides(param)
+        overrides = _world(param, "set it with --mode")
         env, seed = sim.check_inputs(mode.value, seed, out, overrides)
         agent = active_inference.make(env, rho_h=rho_h, b0=b0, n_particles=particles, n_policies=policies,
                                       n_elites=max(1, policies // 10))  # fmt: skip
@@ -130,8 +145,10 @@ def bench(
 
     from aifdrive.evaluation import bench as b
 
-    if min(m) < 2 or min(n) < 1:
-        raise _bad_input(ValueError("--m values must be >= 2 and --n values >= 1"))
+    try:  # every cell's agent can be built (M >= its elites, N and M in range) before the first compiles
+        b.check_grid(m, n)
+    except ValueError as err:
+        raise _bad_input(err) from None
     if not all_cores:
         b.pin_to_one_core()
     rows = [b.time_agent_step(mi, ni, repeats=repeats) for mi in m for ni in n]
@@ -180,6 +197,8 @@ def _batch_command(command):
             raise _bad_input(ValueError(f"--backend must be one of {', '.join(executor.BACKENDS)}; got {b.backend!r}"))
         if b.address and b.backend != "ray":
             raise _bad_input(ValueError("--address needs --backend ray"))
+        if kw["out"].exists() and not kw["out"].is_dir():
+            raise _bad_input(ValueError(f"out must be a directory; {kw['out']} is a file"))
         return command(**kw, batching=b)
 
     run.__signature__ = sig.replace(parameters=[*own, *batch])
@@ -205,7 +224,8 @@ def evaluate(
 
     try:
         agent_spec = spec.AgentSpec.of(agent, spec.parse_set(set_))
-        cfg = spec.EvalConfig(agent_spec, spec.parse_modes(modes), episodes_per_mode, seed, parse_overrides(param))
+        cfg = spec.EvalConfig(agent_spec, spec.parse_modes(modes), episodes_per_mode, seed,
+                              _world(param, "choose the modes with --modes"))  # fmt: skip
         res = run_lib.evaluate(cfg, out, **batching._asdict())
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
@@ -231,7 +251,8 @@ def ablate(
 
     try:
         res = sweeps.ablate(out, episodes_per_mode=episodes_per_mode, seed=seed, modes=spec.parse_modes(modes),
-                            extra=spec.parse_set(set_), world=parse_overrides(param), **batching._asdict())  # fmt: skip
+                            extra=spec.parse_set(set_), world=_world(param, "choose the modes with --modes"),
+                            **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo((out / "ablation.md").read_text().split("\n### ")[0])
@@ -256,7 +277,7 @@ def reproduce(
     try:
         names = tuple(a.strip() for a in agents.split(",") if a.strip())
         path = sweeps.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names,
-                                extra=spec.parse_set(set_), world=parse_overrides(param),
+                                extra=spec.parse_set(set_), world=_world(param, "reproduce runs every mode"),
                                 **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
@@ -301,6 +322,8 @@ def train_ppo(
 ) -> None:
     """Train the PPO-LSTM baseline (sb3-contrib RecurrentPPO, random mode per episode, one torch thread) and
     export its actor for the JAX agent; needs torch and sb3-contrib (the package's "rl" extra)."""
+    if out.exists() and not out.is_dir():
+        raise _bad_input(ValueError(f"out must be a directory; {out} is a file"))
     try:
         from aifdrive.training import train as training
     except ImportError as err:  # torch / sb3-contrib missing

@@ -22,15 +22,31 @@ def ranged(default, lo=-math.inf, hi=math.inf, *, open_lo=False, static=False, d
 
 
 def is_concrete(obj) -> bool:
-    """True when every field holds a plain Python number (not a JAX array or tracer)."""
-    return all(isinstance(getattr(obj, f.name), (int, float)) for f in fields(obj))
+    """True when every field holds a plain Python value (a number, or text given by mistake), not a JAX
+    array or tracer: then ``check_ranges`` applies."""
+    return all(isinstance(getattr(obj, f.name), (int, float, str)) for f in fields(obj))
+
+
+def _check_type(name: str, v, kind_of: str) -> None:
+    """A field takes the kind it is declared as: a bool, an int (a shape or a count), or a number."""
+    if kind_of == "bool":
+        ok, kind = isinstance(v, bool), "true or false"
+    elif kind_of == "int":
+        ok, kind = isinstance(v, int) and not isinstance(v, bool), "an integer"
+    else:
+        ok, kind = isinstance(v, (int, float)) and not isinstance(v, bool), "a number"
+    if not ok:
+        raise ValueError(f"{name} must be {kind}; got {v!r}")
 
 
 def check_ranges(obj) -> None:
-    """Raise ValueError naming the first field outside its allowed range."""
+    """Raise ValueError naming the first field of the wrong type or outside its allowed range."""
     for f in fields(obj):
         v = getattr(obj, f.name)
         if "range" not in f.metadata:
+            continue
+        _check_type(f.name, v, f.type if isinstance(f.type, str) else f.type.__name__)
+        if isinstance(v, bool):
             continue
         lo, hi = f.metadata["range"]
         if isinstance(v, float) and not math.isfinite(v):

@@ -27,6 +27,9 @@ def _rule_based(env, **kw):
 def _ppo_lstm(env, **kw):
     from aifdrive.agents import ppo_lstm
 
+    unknown = sorted(set(kw) - {"checkpoint_dir"})
+    if unknown:
+        raise ValueError(f"unknown ppo_lstm parameter {unknown[0]!r}; it takes checkpoint_dir only")
     return ppo_lstm.make(env, **kw)
 
 

@@ -30,6 +30,18 @@ def paper_ms(m: int, n: int):
     return tuple(v) if v else None
 
 
+def check_grid(ms, ns) -> None:
+    """ValueError naming the --m / --n value whose agent cannot be built, before anything compiles."""
+    from aifdrive.agents import active_inference
+
+    for m in ms:
+        for n in ns:
+            try:
+                active_inference.make_params(n_policies=m, n_particles=n)
+            except ValueError as err:
+                raise ValueError(f"--m {m} --n {n}: {err}") from None
+
+
 def time_agent_step(m: int, n: int, *, repeats: int = 50, seed: int = 0, **agent_overrides) -> dict:
     """Median / p10 / p90 [ms] of one jitted ``act`` (compile excluded) for M policies and N particles."""
     import jax

@@ -35,21 +35,25 @@ def agent_world(world: Sequence[tuple[str, Any]] = ()):
     return make_params("random", **dict(world))
 
 
-def world_items(world: Mapping[str, Any] | Sequence[tuple[str, Any]] | None) -> tuple[tuple[str, Any], ...]:
-    """World overrides as sorted (name, value) pairs, checked: ValueError naming a parameter that is
-    not a world parameter or is out of its range."""
+def world_items(world: Mapping[str, Any] | Sequence[tuple[str, Any]] | None,
+                mode_hint: str = "choose the modes with --modes") -> tuple[tuple[str, Any], ...]:
+    """World overrides as sorted (name, value) pairs, checked and typed (numbers of float fields as
+    floats): ValueError naming a parameter that is not a world parameter, has the wrong type or is out
+    of its range. ``mode_hint`` (the mode is no override) says where the caller sets the mode."""
     items = tuple(sorted(dict(world or {}).items()))
     types = {f.name: f.type for f in fields(EnvParams) if f.name != "mode"}
+    out = []
     for name, value in items:
         if name == "mode":
-            raise ValueError("the mode is not a world override; choose the modes with --modes")
+            raise ValueError(f"mode is not a world parameter; {mode_hint}")
         if name not in types:
             raise ValueError(f"unknown world parameter {name!r}; see the fields of aifdrive.world.params.EnvParams")
         whole = types[name] in (int, "int")
         if isinstance(value, bool) or not isinstance(value, numbers.Integral if whole else numbers.Real):
             raise ValueError(f"world parameter {name} must be {'an integer' if whole else 'a number'}; got {value!r}")
-    agent_world(items)  # ranges and combinations, each refused naming the parameter
-    return items
+        out.append((name, int(value) if whole else float(value)))
+    agent_world(out)  # ranges and combinations, each refused naming the parameter
+    return tuple(out)
 
 
 @dataclass(frozen=True)

@@ -81,6 +81,18 @@ def _run_all(cfgs: Mapping[str, EvalConfig], out_dir: Path, batch_size, executor
             ex.close()
 
 
+def _ablation_evals(episodes_per_mode, seed, modes, extra, world, factory) -> dict[str, EvalConfig]:
+    """{run label: EvalConfig} of the ablation, every configuration's agent built (so valid) before any runs."""
+    _check_extra(extra)
+    world = world_items(world)
+    cfgs = {label: EvalConfig(AgentSpec.of("active_inference", ov, factory), tuple(modes), episodes_per_mode,
+                              seed, world)
+            for label, ov in ablation_configs(extra).items()}  # fmt: skip
+    for cfg in cfgs.values():
+        cfg.agent.build(cfg.world)
+    return cfgs
+
+
 def ablate(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 0, modes: Sequence[str] = MODES,
            extra: Mapping[str, Any] | None = None, world: Mapping[str, Any] | None = None,
            batch_size: int = DEFAULT_BATCH, workers: int | None = None, backend: str = "local",
@@ -89,14 +101,8 @@ def ablate(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 0, 
     """Every ablation configuration as an ``evaluate`` run in ``out_dir/<label>`` (each with the world
     overrides ``world``), then the ablation tables (pooled and per mode) beside the paper's in
     ``out_dir/ablation.md`` / ``.tex``."""
-    _check_extra(extra)
     out_dir = Path(out_dir)
-    world = world_items(world)
-    cfgs = {label: EvalConfig(AgentSpec.of("active_inference", ov, factory), tuple(modes), episodes_per_mode,
-                              seed, world)
-            for label, ov in ablation_configs(extra).items()}  # fmt: skip
-    for cfg in cfgs.values():
-        cfg.agent.build(cfg.world)  # every configuration valid before the first runs
+    cfgs = _ablation_evals(episodes_per_mode, seed, modes, extra, world, factory)
     t0 = time.perf_counter()
     runs = _run_all(cfgs, out_dir, batch_size, executor, workers, backend, address, progress)
     summaries = {k: r.summary["by_mode"] for k, r in runs.items()}
@@ -113,8 +119,8 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
     ``out_dir/REPRODUCTION.md``. ``extra`` overrides go to every active-inference configuration, the world
     overrides ``world`` to every run; "ours" in the baseline table is the ablation's rho_H = 0.3, B0 = 0.8
     run (run once). Rerun to resume."""
-    _check_extra(extra)
     world = world_items(world)  # refused naming the parameter, before anything is written
+    _ablation_evals(episodes_per_mode, seed, MODES, extra, world, factory)  # so is every ablation row
     unknown = [a for a in agents if a not in AGENTS]
     if unknown:
         raise ValueError(f"unknown agent {unknown[0]!r}; agents are {', '.join(AGENTS)}")

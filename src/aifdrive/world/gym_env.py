@@ -28,7 +28,10 @@ def denormalize_action(action, params: EnvParams):
 
 def check_action(action, size: int = 2) -> np.ndarray:
     """A finite action of shape (size,), or a ValueError that says what is allowed."""
-    a = np.asarray(action, dtype=np.float64)
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be {size} numbers (longitudinal, lateral); got {action!r}") from None
     if a.shape != (size,):
         raise ValueError(f"action must have shape ({size},) (longitudinal, lateral); got shape {a.shape}")
     if not np.all(np.isfinite(a)):
