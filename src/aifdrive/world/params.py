@@ -18,6 +18,7 @@ MODES = ("hesitant", "deceptive_accelerating", "turning_back", "sudden_stop", "s
 HESITANT, DECEPTIVE, TURNING_BACK, SUDDEN_STOP, SUDDEN_APPEARANCE = range(5)
 RANDOM = 5  # one of the five, uniformly, per episode
 NONE = 6  # no pedestrian: the empty road
+MAX_OBS_LATENCY_STEPS = 10  # the detection history the world state keeps (world.sensor.DetectionHistory)
 MODE_NAMES = MODES + ("random", "none")
 MODE_IDS = {name: i for i, name in enumerate(MODE_NAMES)}
 
@@ -72,8 +73,14 @@ class EnvParams:
     # collision and TTC
     collision_dist_m: float = _f(1.0, 0.0, 10.0, open_lo=True, doc="ego footprint to pedestrian point")
     ttc_cap_s: float = _f(10.0, 0.0, 100.0, open_lo=True)
-    # observation
+    # observation: sensor faults, all off by default; they change only the observation (world.sensor)
     meas_noise_std_m: float = _f(0.0, 0.0, 10.0, doc="Gaussian noise on the measured pedestrian position")
+    detect_miss_prob: float = _f(0.0, 0.0, 1.0, doc="chance per step that a visible pedestrian is reported hidden")
+    obs_latency_steps: int = field(default=0, metadata={"range": (0, MAX_OBS_LATENCY_STEPS),
+                                                        "doc": "the detection reported is this many steps old"})
+    phantom_rate_per_step: float = _f(0.0, 0.0, 1.0,
+                                      doc="chance per step without a detection of a false one in the truck's shadow")
+    phantom_reach_m: float = _f(10.0, 0.0, 100.0, doc="phantoms lie in the truck's lateral band within this of its ends")
     # pedestrian, common (appendix B)
     ped_start_x_mean_m: float = _f(12.0)
     ped_start_y_mean_m: float = _f(-4.0)
@@ -143,6 +150,8 @@ _PAIRS = [(n[: -len("_lo" + s)], s) for n in EnvParams.__dataclass_fields__ for 
 
 def validate(p: EnvParams) -> None:
     """Raise ValueError naming the first parameter outside its allowed range."""
+    if isinstance(p.obs_latency_steps, bool) or not isinstance(p.obs_latency_steps, int):
+        raise ValueError(f"obs_latency_steps must be an integer in [0, {MAX_OBS_LATENCY_STEPS}]; got {p.obs_latency_steps!r}")
     config.check_ranges(p)
     for base, suffix in _PAIRS:
         lo_v, hi_v = getattr(p, f"{base}_lo{suffix}"), getattr(p, f"{base}_hi{suffix}")

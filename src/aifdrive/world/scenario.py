@@ -9,6 +9,8 @@ Observation vector (paper 3.2.2), shape (10,), float32:
   6    o_p: pedestrian visible (0 / 1)
   7-8  measured pedestrian x, y [m] (0 when not visible)
   9    o_c: collision (0 / 1)
+Entries 6-8 are the detector's report (``world.sensor``), where the sensor faults of ``EnvParams`` (all
+off by default) act; the true state never depends on them.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from aifdrive.world import geometry, pedestrian
+from aifdrive.world import geometry, pedestrian, sensor
 from aifdrive.world.params import EnvParams
 from aifdrive.world.pedestrian import PedState
 
@@ -35,7 +37,8 @@ class EnvState(NamedTuple):
     step: jax.Array  # int, steps taken
     collided: jax.Array  # bool
     reached_goal: jax.Array  # bool
-    ped_visible: jax.Array  # bool, o_p at the current state
+    ped_visible: jax.Array  # bool, the true o_p at the current state (before any sensor fault)
+    det_history: sensor.DetectionHistory  # the true detections of the last steps, for a delayed report
 
 
 def ego_size(params: EnvParams):
@@ -74,10 +77,9 @@ def ttc_s(state: EnvState, params: EnvParams):
 
 
 def observe(key, state: EnvState, params: EnvParams):
-    """Observation vector (10,) of a state; measurement noise drawn from ``key``."""
-    noise = jax.random.normal(key, (2,)) * params.meas_noise_std_m
-    seen = state.ped_visible
-    meas = jnp.where(seen, ped_xy(state.ped) + noise, 0.0)
+    """Observation vector (10,) of a state: the ego's own state now, the detector's report
+    (``sensor.report``, its faults drawn from ``key``), the collision flag."""
+    seen, meas = sensor.report(key, state.det_history, state.ego_xy_m, params)
     return jnp.concatenate([
         state.ego_xy_m, state.ego_v_mps, state.ego_a_mps2,
         seen[None].astype(jnp.float32), meas, state.collided[None].astype(jnp.float32),
@@ -96,6 +98,7 @@ def reset(key, params: EnvParams):
     k_ped, k_obs = jax.random.split(key)
     ped = pedestrian.sample(k_ped, params)
     ego_xy = jnp.array([params.ego_x0_m, params.ego_y0_m], jnp.float32)
+    seen = _ped_visible(ego_xy, ped, params)
     state = EnvState(
         ego_xy_m=ego_xy,
         ego_v_mps=jnp.array([params.ego_vx0_mps, params.ego_vy0_mps], jnp.float32),
@@ -104,7 +107,8 @@ def reset(key, params: EnvParams):
         step=jnp.array(0, jnp.int32),
         collided=jnp.array(False),
         reached_goal=jnp.array(False),
-        ped_visible=_ped_visible(ego_xy, ped, params),
+        ped_visible=seen,
+        det_history=sensor.initial_history(seen, ped_xy(ped)),
     )
     return observe(k_obs, state, params), state
 
@@ -151,10 +155,11 @@ def step(key, state: EnvState, action_mps2, params: EnvParams):
     xy, v, a = ego_step(state.ego_xy_m, state.ego_v_mps, action_mps2, params)
     ped = pedestrian.step(k_ped, state.ped, state.ego_xy_m[0], params)
     collided = ped.exists & (geometry.point_box_distance(ped_xy(ped), xy, ego_size(params)) < params.collision_dist_m)
+    seen = _ped_visible(xy, ped, params)
     new = EnvState(
         ego_xy_m=xy, ego_v_mps=v, ego_a_mps2=a, ped=ped, step=state.step + 1,
         collided=collided, reached_goal=~collided & (xy[0] >= params.goal_x_m),
-        ped_visible=_ped_visible(xy, ped, params),
+        ped_visible=seen, det_history=sensor.push(state.det_history, seen, ped_xy(ped)),
     )  # fmt: skip
     new = jax.tree.map(lambda old, nw: jnp.where(done, old, nw), state, new)
     terminated = new.collided | new.reached_goal
