@@ -264,6 +264,37 @@ def reproduce(
     typer.echo(f"-> {path}")
 
 
+@_batch_command
+def robustness(
+    out: Path = typer.Option(Path("runs/robustness"), help="output folder: robustness.md/.json/.csv/.png, a run folder per point"),
+    episodes_per_mode: int = typer.Option(40, help="episodes of each mode per point"),
+    seed: int = typer.Option(0, min=0, help="run seed (the same episodes at every point)"),
+    agents: str = typer.Option(",".join(AGENTS), help="agents, comma-separated"),
+    faults: str = typer.Option("noise,miss,latency,phantom", help="sensor faults, comma-separated (3 levels each)"),
+    modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
+    *,
+    batching: Batching,
+) -> None:
+    """Each agent under each sensor fault (measurement noise, missed detections, latency, phantoms) at three
+    levels, one fault at a time, beside the fault-free world: CR, timeouts, time to goal, PT in
+    OUT/robustness.md (and .json, .csv), the figure OUT/robustness.png. Rerun to resume."""
+    from aifdrive.evaluation import robustness as rob
+    from aifdrive.evaluation import spec
+
+    split = lambda text: tuple(t.strip() for t in text.split(",") if t.strip())
+    try:
+        rob.check_inputs(split(agents), split(faults), episodes_per_mode)
+        res = rob.robustness(out, agents=split(agents), faults=split(faults), episodes_per_mode=episodes_per_mode,
+                             seed=seed, modes=spec.parse_modes(modes), **batching._asdict())  # fmt: skip
+    except (ValueError, ImportError) as err:
+        raise _bad_input(err) from None
+    from aifdrive.viz import robustness as rob_fig
+
+    rob_fig.figure(res.doc, out / "robustness.png")
+    typer.echo((out / "robustness.md").read_text())
+    typer.echo(f"{len(res.runs)} points, {res.wall_s:.0f} s -> {out}")
+
+
 @app.command()
 def figures(
     out: Path = typer.Option(Path("docs/figures"), help="output folder for figure_{1,4,5,6,7}.{png,pdf}, animation.gif/.mp4, figures.json"),

@@ -70,7 +70,7 @@ def _check_extra(extra: Mapping[str, Any] | None) -> None:
         raise ValueError(f"--set {clash[0]} is what this experiment varies; leave it out")
 
 
-def _run_all(cfgs: Mapping[str, EvalConfig], out_dir: Path, batch_size, executor, workers, backend, address, progress):
+def run_all(cfgs: Mapping[str, EvalConfig], out_dir: Path, batch_size, executor, workers, backend, address, progress):
     own = executor is None
     ex = executor or executor_lib.make_executor(backend, workers, address)
     try:
@@ -98,7 +98,7 @@ def ablate(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 0, 
     for cfg in cfgs.values():
         cfg.agent.build(cfg.world)  # every configuration valid before the first runs
     t0 = time.perf_counter()
-    runs = _run_all(cfgs, out_dir, batch_size, executor, workers, backend, address, progress)
+    runs = run_all(cfgs, out_dir, batch_size, executor, workers, backend, address, progress)
     summaries = {k: r.summary["by_mode"] for k, r in runs.items()}
     report.write_ablation_tables(out_dir, ablation_rows(), summaries, modes)
     return SweepResult(out_dir, summaries, runs, time.perf_counter() - t0)
@@ -134,7 +134,7 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
     try:
         abl = ablate(out_dir / "ablation", episodes_per_mode=episodes_per_mode, seed=seed, extra=extra, world=world,
                      batch_size=batch_size, progress=progress, executor=ex, factory=factory)  # fmt: skip
-        base_runs = _run_all(others, out_dir / "baseline", batch_size, ex, None, backend, address, progress)
+        base_runs = run_all(others, out_dir / "baseline", batch_size, ex, None, backend, address, progress)
     finally:
         ex.close()
     wall = time.perf_counter() - t0

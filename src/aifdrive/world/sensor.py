@@ -26,7 +26,8 @@ import jax.numpy as jnp
 from aifdrive.world import geometry, pedestrian
 from aifdrive.world.params import MAX_OBS_LATENCY_STEPS, EnvParams
 
-PHANTOM_CANDIDATES = 32  # uniform draws per step; the first hidden one is the phantom (exactly uniform on the shadow)
+PHANTOM_CANDIDATES = 64  # uniform draws per step; the first hidden one is the phantom (exactly uniform on the shadow);
+# the shadow is at least a tenth of the band wherever the ego is on the road, so none is hidden < 1e-3 of steps
 
 
 class DetectionHistory(NamedTuple):

@@ -1,0 +1,205 @@
+"""Robustness to sensor faults: each agent under each fault (``world.sensor``) at three levels, one fault
+at a time, beside the fault-free world, as a set of ``evaluate`` runs ending in ``robustness.md`` /
+``.json`` / ``.csv`` (the figure, ``robustness.png``, is ``viz.robustness``'s).
+
+Every point (agent, fault, level) is one run folder, ``OUT/<agent>/<fault>_<level>`` (``fault_free``
+for the clean world), run with the fault as a world override (``EvalConfig.world``, the ``-p`` of
+``evaluate``), so it resumes where it stopped and every point meets the same pedestrians (the seed rule).
+The agents are left as they are: their belief's detection model (``p_detect``, ``p_false_alarm``,
+clutter, ``meas_std_m``) is what they bring to a faulty sensor. The tables are rebuilt from the run
+folders' episodes.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, NamedTuple, Sequence
+
+import numpy as np
+
+from aifdrive import io as aio
+from aifdrive.agents.registry import AGENTS, LABELS
+from aifdrive.evaluation import metrics, report, store
+from aifdrive.evaluation.batch import DEFAULT_BATCH
+from aifdrive.evaluation.run import now
+from aifdrive.evaluation.spec import AgentSpec, EvalConfig
+from aifdrive.evaluation.sweeps import run_all
+from aifdrive.world.params import MODES, make_params
+
+
+class Fault(NamedTuple):
+    param: str  # the world parameter (EnvParams field)
+    levels: tuple[float, ...]  # in ``unit``
+    unit: str
+    label: str
+
+
+FAULTS = {
+    "noise": Fault("meas_noise_std_m", (0.1, 0.3, 0.5), "m", "measurement noise std"),
+    "miss": Fault("detect_miss_prob", (0.1, 0.3, 0.5), "per step", "missed-detection probability"),
+    "latency": Fault("obs_latency_steps", (0.1, 0.2, 0.3), "s", "detection latency"),
+    "phantom": Fault("phantom_rate_per_step", (0.01, 0.05, 0.1), "per step", "phantom-detection rate"),
+}
+FAULT_FREE = "fault_free"
+
+DEFINITIONS = """Per point, over every episode of its modes pooled:
+- CR: share of runs with a collision; timeouts: share of runs that neither collided nor reached the goal.
+- TTG (time to goal): mean over runs without a collision, a timed-out run counted at the step limit
+  (max_steps * dt_s = {cap:g} s); so it rises both when an agent is slower and when it stalls.
+- PT: mean time to the goal over the runs that reached it (as evaluate's PT).
+Each as mean ± standard error (ddof = 1). Level 0 is the fault-free world (the same run for every fault).
+Latency levels are seconds of whole steps: obs_latency_steps = level / dt_s."""
+
+
+def world_value(fault: str, level: float):
+    """The world parameter's value of a fault level (latency: seconds -> whole steps at the world's dt)."""
+    f = FAULTS[fault]
+    if f.param != "obs_latency_steps":
+        return level
+    dt = make_params().dt_s
+    steps = round(level / dt)
+    if not math.isclose(steps * dt, level, abs_tol=1e-9):
+        raise ValueError(f"latency {level} s is not a whole number of steps of dt_s = {dt} s")
+    return steps
+
+
+def point_label(fault: str | None, level: float | None = None) -> str:
+    return FAULT_FREE if fault is None else f"{fault}_{level:g}"
+
+
+def points(faults: Sequence[str]) -> list[tuple[str | None, float, dict]]:
+    """(fault or None, level, world overrides) of every point of one agent: the fault-free world first."""
+    out = [(None, 0.0, {})]
+    for name in faults:
+        out += [(name, lv, {FAULTS[name].param: world_value(name, lv)}) for lv in FAULTS[name].levels]
+    return out
+
+
+def check_inputs(agents: Sequence[str], faults: Sequence[str], episodes_per_mode: int) -> None:
+    """ValueError naming the first bad input, before anything is written."""
+    if not agents:
+        raise ValueError(f"--agents is empty; agents are {', '.join(AGENTS)}")
+    for a in agents:
+        if a not in AGENTS:
+            raise ValueError(f"unknown agent {a!r} in --agents; agents are {', '.join(AGENTS)}")
+    if not faults:
+        raise ValueError(f"--faults is empty; faults are {', '.join(FAULTS)}")
+    for f in faults:
+        if f not in FAULTS:
+            raise ValueError(f"unknown fault {f!r} in --faults; faults are {', '.join(FAULTS)}")
+    if isinstance(episodes_per_mode, bool) or not isinstance(episodes_per_mode, int) or episodes_per_mode < 1:
+        raise ValueError(f"--episodes-per-mode must be an integer >= 1; got {episodes_per_mode!r}")
+
+
+def point_metrics(rows: Sequence[Mapping], cap_s: float) -> dict:
+    """CR, timeouts, TTG, PT (``DEFINITIONS``) of a point's episodes (episodes.csv rows)."""
+    col = lambda k: np.asarray([float(r[k]) for r in rows], dtype=np.float64)
+    collided, passed, timed_out = col("collided") > 0.5, col("passed") > 0.5, col("timed_out") > 0.5
+    ttg = np.where(passed, col("pass_time_s"), cap_s)[~collided]
+    return {
+        "n_episodes": len(rows), "n_collided": int(collided.sum()), "n_timed_out": int(timed_out.sum()),
+        "n_reached_goal": int(passed.sum()),
+        "collision_rate": metrics.mean_se(collided.astype(float)), "timeout_rate": metrics.mean_se(timed_out.astype(float)),
+        "time_to_goal_s": metrics.mean_se(ttg), "pass_time_s": metrics.mean_se(col("pass_time_s")[passed]),
+    }  # fmt: skip
+
+
+@dataclass
+class RobustnessResult:
+    out_dir: Path
+    doc: dict  # robustness.json
+    runs: dict  # "<agent>/<point>" -> RunResult
+    wall_s: float
+
+
+def robustness(out_dir: Path | str, *, agents: Sequence[str] = tuple(AGENTS), faults: Sequence[str] = tuple(FAULTS),
+               episodes_per_mode: int = 40, seed: int = 0, modes: Sequence[str] = MODES,
+               batch_size: int = DEFAULT_BATCH, workers: int | None = None, backend: str = "local",
+               address: str | None = None, progress: bool = True) -> RobustnessResult:  # fmt: skip
+    """Every (agent, point) as an ``evaluate`` run in ``out_dir/<agent>/<point>``, then the tables.
+    Raises ValueError on bad input before anything is written; rerun to resume."""
+    check_inputs(agents, faults, episodes_per_mode)
+    agents, faults = tuple(dict.fromkeys(agents)), tuple(dict.fromkeys(faults))
+    out_dir = Path(out_dir)
+    cfgs = {f"{a}/{point_label(f, lv)}": EvalConfig(AgentSpec.of(a), tuple(modes), episodes_per_mode, seed, world)
+            for a in agents for f, lv, world in points(faults)}  # fmt: skip
+    for cfg in cfgs.values():
+        cfg.agent.build(cfg.world)  # an agent that cannot be built fails now, not hours in
+    top = store.jsonable({"experiment": "robustness", "agents": list(agents), "faults": {f: FAULTS[f]._asdict() for f in faults},
+                          "modes": list(modes), "episodes_per_mode": episodes_per_mode, "seed": seed})  # fmt: skip
+    with store.FolderLock(out_dir):
+        stored = store.check_identity(out_dir, top)
+        store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()})
+    t0 = time.perf_counter()
+    runs = run_all(cfgs, out_dir, batch_size, None, workers, backend, address, progress)
+    doc = write_tables(out_dir, top, {k: r.rows for k, r in runs.items()}, {k: r.complete for k, r in runs.items()})
+    return RobustnessResult(out_dir, doc, runs, time.perf_counter() - t0)
+
+
+def collect(top: Mapping, rows: Mapping[str, Sequence[Mapping]], complete: Mapping[str, bool]) -> dict:
+    """robustness.json: the configuration, the definitions and a record per (agent, fault, level)."""
+    p = make_params()
+    cap_s = p.max_steps * p.dt_s
+    out = []
+    for agent in top["agents"]:
+        for fault, level, world in points(list(top["faults"])):
+            key = f"{agent}/{point_label(fault, level)}"
+            out.append({"agent": agent, "fault": fault or FAULT_FREE, "level": level,
+                        "unit": FAULTS[fault].unit if fault else "", "world": world, "run_dir": key,
+                        "complete": bool(complete[key]), **point_metrics(rows[key], cap_s)})  # fmt: skip
+    return {**top, "time_limit_s": cap_s, "definitions": DEFINITIONS.format(cap=cap_s), "points": out}
+
+
+CSV_COLUMNS = ("agent", "fault", "level", "unit", "run_dir", "complete", "n_episodes", "n_collided", "n_timed_out",
+               "n_reached_goal", "collision_rate", "collision_rate_se", "timeout_rate", "timeout_rate_se",
+               "time_to_goal_s", "time_to_goal_s_se", "pass_time_s", "pass_time_s_se")  # fmt: skip
+MD_METRICS = (("collision_rate", "CR ↓"), ("timeout_rate", "timeouts ↓"), ("time_to_goal_s", "TTG [s] ↓"),
+              ("pass_time_s", "PT [s] ↓"))  # fmt: skip
+
+
+def _csv(doc: Mapping) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_COLUMNS)
+    for pt in doc["points"]:
+        flat = dict(pt)
+        for m, _ in MD_METRICS:
+            v = pt[m] or {}
+            flat[m], flat[f"{m}_se"] = v.get("mean"), v.get("se")
+        w.writerow(["" if flat[c] is None else flat[c] for c in CSV_COLUMNS])
+    return buf.getvalue()
+
+
+def markdown(doc: Mapping) -> str:
+    """robustness.md: a table per fault, rows agent x level (level 0: the fault-free run)."""
+    free = {pt["agent"]: pt for pt in doc["points"] if pt["fault"] == FAULT_FREE}
+    partial = not all(pt["complete"] for pt in doc["points"])
+    lines = [f"## Robustness to sensor faults{' (partial)' if partial else ''}", "",
+             f"Agents {', '.join(doc['agents'])}; {doc['episodes_per_mode']} episodes per mode of "
+             f"{', '.join(doc['modes'])}, seed {doc['seed']}; one fault at a time.", ""]  # fmt: skip
+    for name, f in doc["faults"].items():
+        lines += [f"### {f['label']} ({name}: `{f['param']}`, {f['unit']})", "",
+                  f"| Agent | level [{f['unit']}] | n | {' | '.join(h for _, h in MD_METRICS)} |",
+                  f"|{'---|' * (3 + len(MD_METRICS))}"]  # fmt: skip
+        for agent in doc["agents"]:
+            pts = [free[agent]] + [pt for pt in doc["points"] if pt["agent"] == agent and pt["fault"] == name]
+            for pt in pts:
+                cells = [report.cell(pt[m], None, with_paper=False) for m, _ in MD_METRICS]
+                lines.append(f"| {LABELS.get(agent, agent)} | {pt['level']:g} | {pt['n_episodes']} | {' | '.join(cells)} |")
+        lines.append("")
+    lines += [doc["definitions"], "", "Run folders: `<agent>/<point>` beside this file (each an `aifdrive evaluate` run).", ""]
+    return "\n".join(lines)
+
+
+def write_tables(out_dir: Path, top: Mapping, rows: Mapping[str, Sequence[Mapping]], complete: Mapping[str, bool]) -> dict:
+    """robustness.json, .csv, .md from the runs' episodes (each written atomically)."""
+    doc = store.jsonable(collect(top, rows, complete))
+    aio.write_json(out_dir / "robustness.json", doc)
+    aio.atomic_write_text(out_dir / "robustness.csv", _csv(doc))
+    aio.atomic_write_text(out_dir / "robustness.md", markdown(doc))
+    return doc
