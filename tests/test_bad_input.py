@@ -115,6 +115,14 @@ CASES = [
         (["-p", "mode=1"], "mode"),
         *BATCHING, *WORLD, *AGENT,
     ]],
+    *[(["robustness", *a, "--out", "{out}"], n) for a, n in [
+        (["--agents", "reactive,robot"], "robot"),
+        (["--agents", ","], "--agents"),
+        (["--faults", "noise,cosmic_rays"], "cosmic_rays"),
+        (["--modes", "nope"], "nope"),
+        *BATCHING,
+    ]],
+    (["robustness", "--out", "{file}"], "out"),
     *[(["figures", *a, "--out", "{out}"], n) for a, n in [
         (["--search", "0"], "--search"),
         (["--search", "65"], "--search"),
