@@ -4,13 +4,15 @@ run, and eval.json from the evaluation harness."""
 import json
 import subprocess
 import sys
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 
 from aifdrive.agents import ppo_lstm
 from aifdrive.training import checkpoint_eval
-from aifdrive.training.reward import RewardConfig, reward_terms, total_reward
+from aifdrive.training import reward as reward_lib
+from aifdrive.training.reward import PreferenceReward, RewardConfig, make_reward, reward_terms, total_reward
 from aifdrive.world.params import make_params
 
 torch_only = pytest.mark.usefixtures("_torch")
@@ -42,6 +44,57 @@ def test_reward_terms_are_named_and_add_up():
     assert float(total_reward(t)) == pytest.approx(sum(float(v) for v in t.values()))
     timed_out = reward_terms(0.0, 0.0, False, False, True, np.zeros(2), np.zeros(2), cfg, 0.1)
     assert float(timed_out["timeout"]) == pytest.approx(-cfg.timeout_penalty)
+
+
+class _Step(NamedTuple):  # the EnvState fields a reward reads
+    ego_xy_m: np.ndarray
+    ego_v_mps: np.ndarray = np.zeros(2)
+    ego_a_mps2: np.ndarray = np.zeros(2)
+    step: int = 0
+    collided: bool = False
+    reached_goal: bool = False
+
+
+def _nats(prev_x_m, xy, v, a, collided=False, step=1, cfg=PreferenceReward()):
+    env = make_params("none")
+    terms = reward_lib.step_reward_terms(cfg, _Step(np.array([prev_x_m, 0.0])), _Step(np.array(xy, float),
+                                         np.array(v, float), np.array(a, float), step, collided), False,
+                                         np.zeros(2), np.zeros(2), env)  # fmt: skip
+    return {k: -float(v) / cfg.reward_per_nat for k, v in terms.items()}
+
+
+def test_shared_preference_reward_is_the_planners_log_preferences_on_a_step():
+    # 8 m/s, 1 m left of the lane centre, braking 3 m/s^2 and 1.5 m/s^2 sideways (one std each)
+    t = _nats(0.0, [0.8, 1.0], [8.0, 0.0], [-3.0, 1.5])
+    assert t["progress"] == pytest.approx(0.5 * (2 / 3) ** 2 + 10.0 * 0.2, rel=1e-5)  # speed + 0.2 m behind
+    assert t["lane"] == pytest.approx(0.5) and t["edges"] == 0.0 and t["comfort"] == pytest.approx(1.0)
+    assert 0.0 <= t["collision"] < 1e-30  # -log P_d(o_c = 0)
+    # past the goal line nothing is behind: only the speed term
+    assert _nats(39.5, [40.2, 0.0], [7.0, 0.0], [0.0, 0.0])["progress"] == pytest.approx(0.5, rel=1e-5)
+
+
+def test_a_collision_charges_the_absorbing_state_to_the_step_limit():
+    # at the kerb (footprint touching the right edge), 5 m/s, collided at step 40 of 150
+    t = _nats(10.0, [10.5, -0.75], [5.0, 0.0], [0.0, 0.0], collided=True, step=40)
+    assert t["edges"] == pytest.approx(10.0) and t["lane"] == pytest.approx(0.28125)
+    assert t["progress"] == pytest.approx(0.5 * (5 / 3) ** 2 + 5.0, rel=1e-5)
+    standing = 100.0 + 0.5 * (10 / 3) ** 2 + 10.0 * 1.0 + 0.28125 + 10.0  # per step left, standing collided
+    assert t["collision"] == pytest.approx(100.0 + 110 * standing, rel=1e-5)
+    softer = make_reward(collision_log_prob=-50.0)
+    assert _nats(10.0, [10.5, -0.75], [5.0, 0.0], [0.0, 0.0], True, 40, softer)["collision"] == pytest.approx(
+        50.0 + 110 * (standing - 50.0), rel=1e-5)
+
+
+def test_make_reward_names_the_configurations_and_their_knobs():
+    assert make_reward("legacy", collision_penalty=20).collision_penalty == 20.0
+    assert reward_lib.collision_knob(make_reward("legacy").to_dict()) == ("collision_penalty", 10.0)
+    assert reward_lib.collision_knob(make_reward(collision_log_prob=-30).to_dict()) == ("collision_log_prob", -30.0)
+    for kw, needle in [({"name": "nope"}, "--reward"), ({"collision_penalty": 5.0}, "--collision-penalty"),
+                       ({"name": "legacy", "collision_log_prob": -5.0}, "--collision-log-prob"),
+                       ({"name": "legacy", "collision_penalty": -1.0}, "--collision-penalty"),
+                       ({"collision_log_prob": 1.0}, "collision_log_prob")]:  # fmt: skip
+        with pytest.raises(ValueError, match=needle):
+            make_reward(**kw)
 
 
 def test_reward_terms_broadcast_over_a_batch():
@@ -108,10 +161,10 @@ def test_jax_vec_env_auto_resets_and_accounts_reward_terms():
 
 
 @torch_only
-def test_gym_and_jax_backends_give_the_same_reward():
+@pytest.mark.parametrize("cfg", [RewardConfig(), PreferenceReward()], ids=["legacy", "shared_preferences"])
+def test_gym_and_jax_backends_give_the_same_reward(cfg):
     from aifdrive.training.envs import EpisodeTerms, JaxVecEnv, make_gym_env
 
-    cfg = RewardConfig()
     env = EpisodeTerms(make_gym_env("none", cfg))
     env.reset(seed=0)
     venv = JaxVecEnv(1, make_params("none"), cfg, seed=0)
@@ -180,11 +233,12 @@ def test_training_smoke_writes_model_config_curve_and_eval(tmp_path, backend):
         assert (out / name).is_file(), name
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["seed"] == 0 and cfg["timesteps"] == 256 and cfg["backend"] == backend
-    assert cfg["hyperparams"]["n_steps"] == 64 and cfg["reward"] == RewardConfig().to_dict()
+    assert cfg["hyperparams"]["n_steps"] == 64 and cfg["reward"] == make_reward().to_dict()
+    assert cfg["reward_name"] == "shared_preferences" and "--collision-log-prob -100" in cfg["command"]
     assert cfg["parity_max_abs_diff"] < 1e-5
     assert {"torch", "jax", "sb3_contrib"} <= set(cfg["versions"]) and "git_revision" in cfg
     evaluation = json.loads((out / "eval.json").read_text())
     assert (evaluation["episodes_per_mode"], evaluation["seed"]) == (1, train.EVAL_SEED_OFFSET)
     assert cfg["eval_pooled"] == evaluation["by_mode"]["all"] and cfg["eval_pooled"]["n_episodes"] == 5
     rows = (out / "curve.csv").read_text().splitlines()
-    assert rows[0] == ",".join(train.CURVE_FIELDS) and len(rows) >= 2
+    assert rows[0] == ",".join(train.curve_fields(make_reward())) and "term_lane" in rows[0] and len(rows) >= 2

@@ -363,17 +363,26 @@ def train_ppo(
     timesteps: int = typer.Option(1_000_000, min=1, help="total environment steps (the shipped checkpoint: 1,000,000)"),
     seed: int = typer.Option(0, min=0, help="training seed (torch init, env keys, exploration)"),
     out: Path = typer.Option(Path("runs/ppo_lstm"), help="output folder: model.zip, policy.npz, config.json, curve.csv/png, eval.json"),
+    reward: str = typer.Option("shared_preferences", help="reward: shared_preferences (the planners' -log P_d) or legacy (the shipped policy's)"),
+    collision_log_prob: Optional[float] = typer.Option(None, help="shared_preferences: log P_d(o_c = 1) [default: -100]"),
+    collision_penalty: Optional[float] = typer.Option(None, help="legacy: reward lost on a collision [default: 10]"),
 ) -> None:
     """Train the PPO-LSTM baseline (sb3-contrib RecurrentPPO, random mode per episode, one torch thread) and
     export its actor for the JAX agent; needs torch and sb3-contrib (the package's "rl" extra)."""
-    if out.exists() and not out.is_dir():
-        raise _bad_input(ValueError(f"out must be a directory; {out} is a file"))
+    from aifdrive.training.reward import make_reward
+
+    try:
+        cfg = make_reward(reward, collision_log_prob=collision_log_prob, collision_penalty=collision_penalty)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"out must be a directory; {out} is a file")
+    except ValueError as err:
+        raise _bad_input(err) from None
     try:
         from aifdrive.training import train as training
     except ImportError as err:  # torch / sb3-contrib missing
         hint = f"PPO-LSTM training needs torch and sb3-contrib: pip install -e '.[rl]' ({err})"
         raise _bad_input(ImportError(hint)) from None
-    path = training.train(timesteps=timesteps, seed=seed, out_dir=out)
+    path = training.train(timesteps=timesteps, seed=seed, out_dir=out, reward=cfg)
     typer.echo(f"PPO-LSTM written to {path}")
 
 

@@ -1,5 +1,5 @@
 """The PPO-LSTM training envs: the world's ``scenario.reset/step`` with the training reward
-(``reward.reward_terms``) and the policy's observation scaling (``ppo_lstm.scale_obs``).
+(``reward.step_reward_terms``, either named configuration) and the policy's observation scaling (``ppo_lstm.scale_obs``).
 
 Two interchangeable backends for ``make_vec_env``:
 * ``"jax"``: ``JaxVecEnv``, all envs stepped (and auto-reset) in one jitted vmap call, against a jit
@@ -21,7 +21,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from aifdrive.agents.ppo_lstm import scale_obs
-from aifdrive.training.reward import RewardConfig, reward_terms, total_reward
+from aifdrive.training.reward import make_reward, step_reward_terms, total_reward
 from aifdrive.world import scenario
 from aifdrive.world.gym_env import ENV_ID, denormalize_action
 from aifdrive.world.params import EnvParams, make_params
@@ -30,30 +30,30 @@ from aifdrive.world.params import EnvParams, make_params
 
 
 class ShapedReward(gym.Wrapper):
-    """Replaces the env's reward by ``RewardConfig``'s; puts the named terms into ``info['reward_terms']``.
+    """Replaces the env's reward by ``cfg``'s (a ``reward.REWARDS`` configuration); puts the named terms
+    into ``info['reward_terms']``.
 
     With ``cfg.timeout_terminal`` a timeout is reported as ``terminated`` (and ``info['timed_out']``).
     """
 
-    def __init__(self, env: gym.Env, cfg: RewardConfig = RewardConfig()):
+    def __init__(self, env: gym.Env, cfg=None):
         super().__init__(env)
-        self.cfg = cfg
-        self._x_m = 0.0
+        self.cfg = make_reward() if cfg is None else cfg
         self._prev_action = np.zeros(2, np.float32)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._x_m, self._prev_action = float(obs[0]), np.zeros(2, np.float32)
+        self._prev_action = np.zeros(2, np.float32)
         return obs, info
 
     def step(self, action):
         a = np.clip(np.asarray(action, np.float32), -1.0, 1.0)
+        prev = self.env.unwrapped.state
         obs, _, term, trunc, info = self.env.step(a)
-        params = self.env.unwrapped.params
-        terms = reward_terms(self._x_m, float(obs[0]), info["collided"], info["reached_goal"], trunc, a,
-                             self._prev_action, self.cfg, params.dt_s)  # fmt: skip
+        terms = step_reward_terms(self.cfg, prev, self.env.unwrapped.state, trunc, a, self._prev_action,
+                                  self.env.unwrapped.params)  # fmt: skip
         terms = {k: float(v) for k, v in terms.items()}
-        self._x_m, self._prev_action = float(obs[0]), a
+        self._prev_action = a
         info = {**info, "reward_terms": terms, "timed_out": bool(trunc)}
         if self.cfg.timeout_terminal:
             term, trunc = term or trunc, False
@@ -88,7 +88,7 @@ class EpisodeTerms(gym.Wrapper):
         return obs, r, term, trunc, info
 
 
-def make_gym_env(mode: str = "random", reward: RewardConfig = RewardConfig(), **world_params) -> gym.Env:
+def make_gym_env(mode: str = "random", reward=None, **world_params) -> gym.Env:
     """The registered Gymnasium env with the training reward and observation scaling (the reference path)."""
     import aifdrive  # noqa: F401  (registers ENV_ID)
 
@@ -103,13 +103,12 @@ def _reset_one(key, env_params: EnvParams):
     return scale_obs(obs), state
 
 
-def _step_one(key, state, prev_action, action, env_params: EnvParams, cfg: RewardConfig):
+def _step_one(key, state, prev_action, action, env_params: EnvParams, cfg):
     """One env step with auto-reset: (outputs dict, next state, next previous action)."""
     k_step, k_reset = jax.random.split(key)
     a = jnp.clip(action, -1.0, 1.0)
     obs, new, _, term, trunc, info = scenario.step(k_step, state, denormalize_action(a, env_params), env_params)
-    terms = reward_terms(state.ego_xy_m[0], new.ego_xy_m[0], new.collided, new.reached_goal, trunc, a, prev_action,
-                         cfg, env_params.dt_s)  # fmt: skip
+    terms = step_reward_terms(cfg, state, new, trunc, a, prev_action, env_params)
     done = term | trunc
     obs0, s0 = scenario.reset(k_reset, env_params)
     nxt = jax.tree.map(lambda r, n: jnp.where(done, r, n), s0, new)
@@ -124,7 +123,7 @@ _reset_all = jax.jit(jax.vmap(_reset_one, in_axes=(0, None)))
 
 
 @partial(jax.jit, static_argnames=("cfg",))
-def _step_all(key, states, prev_actions, actions, env_params: EnvParams, cfg: RewardConfig):
+def _step_all(key, states, prev_actions, actions, env_params: EnvParams, cfg):
     key, k = jax.random.split(key)
     keys = jax.random.split(k, actions.shape[0])
     out, states, prev_actions = jax.vmap(_step_one, in_axes=(0, 0, 0, 0, None, None))(
@@ -142,7 +141,7 @@ class JaxVecEnv(VecEnv):
 
     render_mode = None
 
-    def __init__(self, n_envs: int, env_params: EnvParams, reward: RewardConfig, seed: int = 0):
+    def __init__(self, n_envs: int, env_params: EnvParams, reward, seed: int = 0):
         high = np.array([1e3, 1e3, 100, 100, 100, 100, 1, 1e3, 1e3, 1], np.float32)
         low = np.where(np.isin(np.arange(scenario.OBS_SIZE), [6, 9]), 0.0, -high).astype(np.float32)
         obs_space = spaces.Box(scale_obs(low).astype(np.float32), scale_obs(high).astype(np.float32), dtype=np.float32)
@@ -212,7 +211,7 @@ class JaxVecEnv(VecEnv):
         return [False] * len(self._get_indices(indices))
 
 
-def make_vec_env(backend: str, n_envs: int, mode: str, reward: RewardConfig, seed: int) -> VecEnv:
+def make_vec_env(backend: str, n_envs: int, mode: str, reward, seed: int) -> VecEnv:
     """``n_envs`` training envs of ``mode`` on ``backend`` ("jax" or "gym"), seeded with ``seed``."""
     if backend == "jax":
         return JaxVecEnv(n_envs, make_params(mode), reward, seed=seed)

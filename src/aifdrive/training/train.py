@@ -26,7 +26,7 @@ from aifdrive.agents import ppo_lstm
 from aifdrive.training import export
 from aifdrive.training.checkpoint_eval import write_eval_json
 from aifdrive.training.envs import make_vec_env
-from aifdrive.training.reward import RewardConfig
+from aifdrive.training.reward import collision_knob, make_reward
 from aifdrive.world.params import make_params
 
 # Why these values (rl-baselines3-zoo's ppo_lstm settings for small continuous tasks, adapted):
@@ -71,10 +71,14 @@ HYPERPARAMS = {
 _ACTIVATION_FNS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU}
 EVAL_SEED_OFFSET = 1000  # eval.json's harness seed = training seed + this: other episodes than training's
 
-CURVE_FIELDS = ("timesteps", "wall_s", "episodes", "ep_return_mean", "collision_rate", "pass_rate",
-                "timeout_rate", "ep_len_mean", "pass_time_s_mean", "collision_rate_last500",
-                "pass_rate_last500", "term_progress", "term_collision", "term_goal", "term_time",
-                "term_accel", "term_jerk", "term_timeout")  # fmt: skip
+BASE_CURVE_FIELDS = ("timesteps", "wall_s", "episodes", "ep_return_mean", "collision_rate", "pass_rate",
+                     "timeout_rate", "ep_len_mean", "pass_time_s_mean", "collision_rate_last500",
+                     "pass_rate_last500")  # fmt: skip
+
+
+def curve_fields(reward) -> tuple[str, ...]:
+    """curve.csv's columns: the base columns, then the mean of each of the reward's named terms."""
+    return BASE_CURVE_FIELDS + tuple(f"term_{k}" for k in reward.TERM_NAMES)
 
 
 # ------------------------------------------------------------------------------------- learning curve
@@ -84,15 +88,15 @@ class CurveCallback(BaseCallback):
     """One learning-curve row per rollout (episodes that ended in it), appended to ``csv_path``.
     Its ``pass_rate`` is the share of training episodes that reached the goal."""
 
-    def __init__(self, csv_path: Path, t0: float):
+    def __init__(self, csv_path: Path, t0: float, reward):
         super().__init__()
-        self.csv_path, self.t0 = Path(csv_path), t0
+        self.csv_path, self.t0, self.terms, self.fields = Path(csv_path), t0, reward.TERM_NAMES, curve_fields(reward)
         self._eps: list[dict] = []
         self._recent: list[tuple[bool, bool]] = []
 
     def _on_training_start(self):
         with open(self.csv_path, "w", newline="") as f:
-            csv.writer(f).writerow(CURVE_FIELDS)
+            csv.writer(f).writerow(self.fields)
 
     def _on_step(self) -> bool:
         for info in self.locals["infos"]:
@@ -116,10 +120,10 @@ class CurveCallback(BaseCallback):
             "collision_rate_last500": np.mean([c for c, _ in self._recent]),
             "pass_rate_last500": np.mean([g for _, g in self._recent]),
         }  # fmt: skip
-        for k in ("progress", "collision", "goal", "time", "accel", "jerk", "timeout"):
+        for k in self.terms:
             row[f"term_{k}"] = np.mean([e[k] for e in eps])
         with open(self.csv_path, "a", newline="") as f:
-            csv.writer(f).writerow([_fmt(row[k]) for k in CURVE_FIELDS])
+            csv.writer(f).writerow([_fmt(row[k]) for k in self.fields])
 
 
 def _fmt(v):
@@ -173,7 +177,7 @@ def train(
     out_dir: Path | str = "runs/ppo_lstm",
     *,
     mode: str = "random",
-    reward: RewardConfig = RewardConfig(),
+    reward=None,
     hyperparams: dict | None = None,
     backend: str = "jax",
     eval_episodes_per_mode: int = 100,
@@ -183,6 +187,7 @@ def train(
 ) -> Path:
     """Train RecurrentPPO("MlpLstmPolicy") and write model, policy.npz, curve, eval and config into out_dir.
 
+    ``reward``: a ``reward.REWARDS`` configuration (None: ``make_reward()``, the shared preferences);
     ``hyperparams`` overrides entries of ``HYPERPARAMS`` (``policy_kwargs`` as a whole);
     ``eval_episodes_per_mode`` 0 skips eval.json; ``eval_workers``: the harness's worker processes (None:
     one per core; 0: this process, whose compiled agents are cached by folder name, so a second training
@@ -191,6 +196,7 @@ def train(
     if timesteps < 1:
         raise ValueError(f"timesteps must be at least 1; got {timesteps}")
     hp = {**HYPERPARAMS, **(hyperparams or {})}
+    reward = make_reward() if reward is None else reward
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     th.set_num_threads(torch_threads)
@@ -199,7 +205,7 @@ def train(
     algo_kw = {k: v for k, v in hp.items() if k not in ("n_envs", "policy_kwargs")}
     model = RecurrentPPO("MlpLstmPolicy", venv, seed=seed, device="cpu", verbose=0,
                          policy_kwargs=_policy_kwargs(hp["policy_kwargs"]), **algo_kw)  # fmt: skip
-    model.learn(total_timesteps=timesteps, callback=CurveCallback(out / "curve.csv", t0), progress_bar=progress_bar)
+    model.learn(total_timesteps=timesteps, callback=CurveCallback(out / "curve.csv", t0, reward), progress_bar=progress_bar)
     train_wall_s = time.time() - t0
     venv.close()
 
@@ -212,11 +218,13 @@ def train(
         shutil.rmtree(out / "eval", ignore_errors=True)  # an earlier policy's run: the harness would refuse it
         evaluation = write_eval_json(out, out / "eval", eval_episodes_per_mode, seed + EVAL_SEED_OFFSET,
                                      workers=eval_workers, progress=progress_bar)  # fmt: skip
+    knob, value = collision_knob(reward.to_dict())
     config = {
-        "command": f"aifdrive train-ppo --timesteps {timesteps} --seed {seed} --out {out}",
+        "command": f"aifdrive train-ppo --timesteps {timesteps} --seed {seed} --reward {reward.name} "
+                   f"--{knob.replace('_', '-')} {value:g} --out {out}",
         "argv": sys.argv, "algorithm": "sb3_contrib.RecurrentPPO", "policy": "MlpLstmPolicy",
         "timesteps": timesteps, "timesteps_done": int(model.num_timesteps), "seed": seed, "mode": mode,
-        "backend": backend, "hyperparams": hp, "reward": reward.to_dict(),
+        "backend": backend, "hyperparams": hp, "reward_name": reward.name, "reward": reward.to_dict(),
         "obs_offset": ppo_lstm.OBS_OFFSET.tolist(), "obs_scale": ppo_lstm.OBS_SCALE.tolist(),
         "env_params": make_params(mode).to_dict(), "torch_threads": torch_threads,
         "train_wall_s": round(train_wall_s, 1), "steps_per_s": round(model.num_timesteps / train_wall_s, 1),
