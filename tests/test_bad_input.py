@@ -123,6 +123,16 @@ CASES = [
         *BATCHING,
     ]],
     (["robustness", "--out", "{file}"], "out"),
+    *[(["frontier", *a, "--out", "{out}"], n) for a, n in [
+        (["--agents", "reactive,robot"], "robot"),
+        (["--agents", ","], "--agents"),
+        (["--episodes-per-mode", "0"], "--episodes-per-mode"),
+        (["--modes", "nope"], "nope"),
+        (["--ppo-checkpoints", "/nonexistent/ppo"], "--ppo-checkpoints"),
+        *BATCHING,
+    ]],
+    (["frontier", "--out", "{file}"], "out"),
+    (["reproduce", "--frontier", "{out}", "--out", "{out}"], "--frontier"),  # a folder without frontier.json
     *[(["figures", *a, "--out", "{out}"], n) for a, n in [
         (["--search", "0"], "--search"),
         (["--search", "65"], "--search"),
@@ -133,6 +143,11 @@ CASES = [
     *[(["train-ppo", *a, "--out", "{out}"], n) for a, n in [
         (["--timesteps", "0"], "--timesteps"),
         (["--seed", "-1"], "--seed"),
+        (["--reward", "nope"], "--reward"),
+        (["--collision-penalty", "5"], "--collision-penalty"),  # the shared reward's knob is the log-probability
+        (["--reward", "legacy", "--collision-log-prob", "-5"], "--collision-log-prob"),
+        (["--reward", "legacy", "--collision-penalty", "-1"], "--collision-penalty"),
+        (["--collision-log-prob", "1"], "collision_log_prob"),
     ]],
     (["train-ppo", "--out", "{file}"], "out"),
 ]
@@ -195,7 +210,7 @@ def test_bad_input_exits_2_with_one_line_naming_the_parameter(argv, needle, out_
 
 def test_every_command_has_cases():
     names = {c.name or c.callback.__name__.replace("_", "-") for c in app.registered_commands}
-    assert {"simulate", "run", "bench", "evaluate", "ablate", "reproduce", "figures", "train-ppo"} <= names
+    assert {"simulate", "run", "bench", "evaluate", "ablate", "reproduce", "figures", "train-ppo", "frontier"} <= names
     assert names <= {argv[0] for argv, _ in CASES}
 
 

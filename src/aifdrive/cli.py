@@ -280,18 +280,21 @@ def reproduce(
     agents: str = typer.Option(",".join(AGENTS), help="baseline-table agents, comma-separated"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override (every ablation row and ours)"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
+    frontier: Optional[Path] = typer.Option(None, help="a frontier run folder: REPRODUCTION.md states its dominance comparison"),
     *,
     batching: Batching,
 ) -> None:
     """The baseline table, the ablation tables and the per-mode tables, beside the paper, in one resumable
     command; writes OUT/REPRODUCTION.md."""
+    from aifdrive.evaluation import frontier as fr
     from aifdrive.evaluation import spec, sweeps
 
     try:
         names = tuple(a.strip() for a in agents.split(",") if a.strip())
+        comparison = None if frontier is None else fr.comparison_md(fr.read(frontier))
         path = sweeps.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names,
                                 extra=spec.parse_set(set_), world=_world(param, "reproduce runs every mode"),
-                                **batching._asdict())  # fmt: skip
+                                frontier_md=comparison, **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo(path.read_text().split("\n## Comparison")[0])
@@ -326,6 +329,38 @@ def robustness(
 
     rob_fig.figure(res.doc, out / "robustness.png")
     typer.echo((out / "robustness.md").read_text())
+    typer.echo(f"{len(res.runs)} points, {res.wall_s:.0f} s -> {out}")
+
+
+@_batch_command
+def frontier(
+    out: Path = typer.Option(Path("runs/frontier"), help="output folder: frontier.md/.json/.csv/.png, a run folder per point"),
+    episodes_per_mode: int = typer.Option(120, help="episodes of each mode per point"),
+    seed: int = typer.Option(0, min=0, help="run seed (the same episodes at every point)"),
+    agents: str = typer.Option(",".join(AGENTS), help="agents, comma-separated"),
+    ppo_checkpoints: Optional[str] = typer.Option(None, help="PPO-LSTM checkpoint folders, comma-separated [default: the shipped policy]"),
+    modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
+    *,
+    batching: Batching,
+) -> None:
+    """Each agent swept over its own risk knob (active inference: B0 x rho_H; rule-based: zone speed;
+    reactive: safety margin; PPO-LSTM: a point per checkpoint): collision rate against time to goal, each
+    agent's Pareto front, and whether every baseline point is dominated by an active-inference point, in
+    OUT/frontier.md (and .json, .csv, .png). Rerun to resume."""
+    from aifdrive.evaluation import frontier as fr
+    from aifdrive.evaluation import spec
+
+    split = lambda text: tuple(t.strip() for t in (text or "").split(",") if t.strip())
+    try:
+        fr.check_inputs(split(agents), episodes_per_mode)
+        res = fr.frontier(out, agents=split(agents), episodes_per_mode=episodes_per_mode, seed=seed,
+                          modes=spec.parse_modes(modes), ppo_checkpoints=split(ppo_checkpoints), **batching._asdict())  # fmt: skip
+    except (ValueError, ImportError) as err:
+        raise _bad_input(err) from None
+    from aifdrive.viz import frontier as fr_fig
+
+    fr_fig.figure(res.doc, out / "frontier.png")
+    typer.echo((out / "frontier.md").read_text())
     typer.echo(f"{len(res.runs)} points, {res.wall_s:.0f} s -> {out}")
 
 

@@ -108,6 +108,14 @@ def policy_step(p: PolicyParams, state: LSTMState, obs, activation: str = "tanh"
     return p.action_w @ z + p.action_b, state
 
 
+def collision_knob(reward: dict) -> tuple[str, float]:
+    """(knob name, value) of the reward a checkpoint's config.json records (``training.reward``):
+    ``collision_penalty`` for the legacy reward (no ``name``), ``collision_log_prob`` for the shared one."""
+    if reward.get("name", "legacy") == "legacy":
+        return "collision_penalty", float(reward["collision_penalty"])
+    return "collision_log_prob", float(reward["prefs"]["collision_log_prob"])
+
+
 class PPOLSTMParams(NamedTuple):
     env: EnvParams
     policy: PolicyParams

@@ -254,11 +254,12 @@ def write_baseline_tables(out_dir: Path, baseline: Mapping[str, Mapping]) -> str
 def reproduction_md(baseline: Mapping[str, Mapping], ablation: Mapping[str, Mapping], configs: Sequence[AblationRow],
                     runs: Mapping[str, Any], *, wall_s: float, totals: Mapping, estimate_s: float,
                     episodes_per_mode: int, extra: Mapping, workers: int,
-                    world: Mapping | None = None) -> str:  # fmt: skip
+                    world: Mapping | None = None, frontier_md: str | None = None) -> str:  # fmt: skip
     """REPRODUCTION.md. ``baseline``/``ablation``: {agent / run label: summary by mode}; ``configs``: the
     ablation rows (the "rho" and "b0" groups are the sweeps the orderings check); ``runs``: {name:
     RunResult}; ``totals``: ``sweeps.throughput`` of the runs; ``estimate_s``: the wall time at 120
-    episodes per mode; ``world``: the world overrides of every run (none: the paper's world)."""
+    episodes per mode; ``world``: the world overrides of every run (none: the paper's world);
+    ``frontier_md``: a frontier run's dominance statement (``frontier.comparison_md``), when one is given."""
     t = totals
     rho = [ablation.get(label) for group, label, *_ in configs if group == "rho"]
     b0 = [ablation.get(label) for group, label, *_ in configs if group == "b0"]
@@ -284,6 +285,7 @@ def reproduction_md(baseline: Mapping[str, Mapping], ablation: Mapping[str, Mapp
         "## Ablation (paper table 1, appendix C)",
         "",
         *(ablation_table(configs, ablation, m)[0] for m in mode_order(MODES)),
+        *(["## The safety-efficiency frontier (paper section 4.4)", "", frontier_md] if frontier_md else []),
         "## Runs",
         "",
         "| run | status | episodes | wall s | episodes/s |",

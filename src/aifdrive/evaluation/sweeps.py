@@ -114,11 +114,12 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
               agents: Sequence[str] = tuple(AGENTS), extra: Mapping[str, Any] | None = None,
               world: Mapping[str, Any] | None = None, batch_size: int = DEFAULT_BATCH, workers: int | None = None,
               backend: str = "local", address: str | None = None, progress: bool = True,
-              factory: Callable | None = None) -> Path:  # fmt: skip
+              factory: Callable | None = None, frontier_md: str | None = None) -> Path:  # fmt: skip
     """The baseline table (``agents``), the ablation tables and the per-mode tables, ending in
     ``out_dir/REPRODUCTION.md``. ``extra`` overrides go to every active-inference configuration, the world
     overrides ``world`` to every run; "ours" in the baseline table is the ablation's rho_H = 0.3, B0 = 0.8
-    run (run once). Rerun to resume."""
+    run (run once). ``frontier_md``: a frontier run's dominance statement (``frontier.comparison_md``), for
+    REPRODUCTION.md. Rerun to resume."""
     world = world_items(world)  # refused naming the parameter, before anything is written
     _ablation_evals(episodes_per_mode, seed, MODES, extra, world, factory)  # so is every ablation row
     unknown = [a for a in agents if a not in AGENTS]
@@ -150,7 +151,8 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
     runs = {f"baseline/{a}": r for a, r in base_runs.items()} | {f"ablation/{k}": r for k, r in abl.runs.items()}
     text = report.reproduction_md(baseline, abl.summaries, ablation_rows(), runs, wall_s=wall, totals=throughput(runs),
                                   estimate_s=estimate_full_s(runs, 120, ex.workers), episodes_per_mode=episodes_per_mode,
-                                  extra=dict(extra or {}), world=dict(world), workers=ex.workers)  # fmt: skip
+                                  extra=dict(extra or {}), world=dict(world), workers=ex.workers,
+                                  frontier_md=frontier_md)  # fmt: skip
     aio.atomic_write_text(out_dir / "REPRODUCTION.md", text)
     report.write_baseline_tables(out_dir, baseline)
     return out_dir / "REPRODUCTION.md"

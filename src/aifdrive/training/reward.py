@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from aifdrive.agents import efe
 from aifdrive.agents.efe import Preferences
+from aifdrive.agents.ppo_lstm import collision_knob  # noqa: F401  (what a checkpoint's reward knob is)
 
 
 @dataclass(frozen=True)
@@ -112,13 +113,6 @@ def make_reward(name: str = DEFAULT_REWARD, *, collision_log_prob: float | None 
         return PreferenceReward(prefs=Preferences(collision_log_prob=float(collision_log_prob)))
     except ValueError as err:  # Preferences names its field and range
         raise ValueError(f"--collision-log-prob: {err}") from None
-
-
-def collision_knob(reward: dict) -> tuple[str, float]:
-    """(knob name, value) of a recorded reward dict (a checkpoint's config.json ``reward``)."""
-    if reward.get("name", "legacy") == "legacy":
-        return "collision_penalty", float(reward["collision_penalty"])
-    return "collision_log_prob", float(reward["prefs"]["collision_log_prob"])
 
 
 def reward_terms(x_prev_m, x_m, collided, reached_goal, timed_out, action, prev_action, cfg: RewardConfig,
