@@ -280,18 +280,21 @@ def reproduce(
     agents: str = typer.Option(",".join(AGENTS), help="baseline-table agents, comma-separated"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override (every ablation row and ours)"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
+    frontier: Optional[Path] = typer.Option(None, help="a frontier run folder: REPRODUCTION.md states its dominance comparison"),
     *,
     batching: Batching,
 ) -> None:
     """The baseline table, the ablation tables and the per-mode tables, beside the paper, in one resumable
     command; writes OUT/REPRODUCTION.md."""
+    from aifdrive.evaluation import frontier as fr
     from aifdrive.evaluation import spec, sweeps
 
     try:
         names = tuple(a.strip() for a in agents.split(",") if a.strip())
+        comparison = None if frontier is None else fr.comparison_md(fr.read(frontier))
         path = sweeps.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names,
                                 extra=spec.parse_set(set_), world=_world(param, "reproduce runs every mode"),
-                                **batching._asdict())  # fmt: skip
+                                frontier_md=comparison, **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo(path.read_text().split("\n## Comparison")[0])
@@ -329,6 +332,38 @@ def robustness(
     typer.echo(f"{len(res.runs)} points, {res.wall_s:.0f} s -> {out}")
 
 
+@_batch_command
+def frontier(
+    out: Path = typer.Option(Path("runs/frontier"), help="output folder: frontier.md/.json/.csv/.png, a run folder per point"),
+    episodes_per_mode: int = typer.Option(120, help="episodes of each mode per point"),
+    seed: int = typer.Option(0, min=0, help="run seed (the same episodes at every point)"),
+    agents: str = typer.Option(",".join(AGENTS), help="agents, comma-separated"),
+    ppo_checkpoints: Optional[str] = typer.Option(None, help="PPO-LSTM checkpoint folders, comma-separated [default: the shipped policy]"),
+    modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
+    *,
+    batching: Batching,
+) -> None:
+    """Each agent swept over its own risk knob (active inference: B0 x rho_H; rule-based: zone speed;
+    reactive: safety margin; PPO-LSTM: a point per checkpoint): collision rate against time to goal, each
+    agent's Pareto front, and whether every baseline point is dominated by an active-inference point, in
+    OUT/frontier.md (and .json, .csv, .png). Rerun to resume."""
+    from aifdrive.evaluation import frontier as fr
+    from aifdrive.evaluation import spec
+
+    split = lambda text: tuple(t.strip() for t in (text or "").split(",") if t.strip())
+    try:
+        fr.check_inputs(split(agents), episodes_per_mode)
+        res = fr.frontier(out, agents=split(agents), episodes_per_mode=episodes_per_mode, seed=seed,
+                          modes=spec.parse_modes(modes), ppo_checkpoints=split(ppo_checkpoints), **batching._asdict())  # fmt: skip
+    except (ValueError, ImportError) as err:
+        raise _bad_input(err) from None
+    from aifdrive.viz import frontier as fr_fig
+
+    fr_fig.figure(res.doc, out / "frontier.png")
+    typer.echo((out / "frontier.md").read_text())
+    typer.echo(f"{len(res.runs)} points, {res.wall_s:.0f} s -> {out}")
+
+
 @app.command()
 def figures(
     out: Path = typer.Option(Path("docs/figures"), help="output folder for figure_{1,4,5,6,7}.{png,pdf}, animation.gif/.mp4, figures.json"),
@@ -363,17 +398,26 @@ def train_ppo(
     timesteps: int = typer.Option(1_000_000, min=1, help="total environment steps (the shipped checkpoint: 1,000,000)"),
     seed: int = typer.Option(0, min=0, help="training seed (torch init, env keys, exploration)"),
     out: Path = typer.Option(Path("runs/ppo_lstm"), help="output folder: model.zip, policy.npz, config.json, curve.csv/png, eval.json"),
+    reward: str = typer.Option("shared_preferences", help="reward: shared_preferences (the planners' -log P_d) or legacy (the shipped policy's)"),
+    collision_log_prob: Optional[float] = typer.Option(None, help="shared_preferences: log P_d(o_c = 1) [default: -100]"),
+    collision_penalty: Optional[float] = typer.Option(None, help="legacy: reward lost on a collision [default: 10]"),
 ) -> None:
     """Train the PPO-LSTM baseline (sb3-contrib RecurrentPPO, random mode per episode, one torch thread) and
     export its actor for the JAX agent; needs torch and sb3-contrib (the package's "rl" extra)."""
-    if out.exists() and not out.is_dir():
-        raise _bad_input(ValueError(f"out must be a directory; {out} is a file"))
+    from aifdrive.training.reward import make_reward
+
+    try:
+        cfg = make_reward(reward, collision_log_prob=collision_log_prob, collision_penalty=collision_penalty)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"out must be a directory; {out} is a file")
+    except ValueError as err:
+        raise _bad_input(err) from None
     try:
         from aifdrive.training import train as training
     except ImportError as err:  # torch / sb3-contrib missing
         hint = f"PPO-LSTM training needs torch and sb3-contrib: pip install -e '.[rl]' ({err})"
         raise _bad_input(ImportError(hint)) from None
-    path = training.train(timesteps=timesteps, seed=seed, out_dir=out)
+    path = training.train(timesteps=timesteps, seed=seed, out_dir=out, reward=cfg)
     typer.echo(f"PPO-LSTM written to {path}")
 
 
