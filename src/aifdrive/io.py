@@ -2,7 +2,8 @@
 
 Every writer goes through ``atomic_write``: the content goes to a temporary file in the target's folder,
 is flushed to disk, and is renamed onto the target (``os.replace``), so a reader (or a run killed
-mid-write) sees the old file or the new one, never a part.
+mid-write) sees the old file or the new one, never a part. A writer killed before the rename leaves its
+temporary file (``.NAME.tmp*``); the next owner of the folder removes it (``remove_temporaries``).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], Any], suffix: s
     ``suffix`` keeps the extension for writers that add or check one (``np.savez``, ``savefig``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix or ".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}{TEMP_MARK}", suffix=suffix)
     os.close(fd)
     try:
         write(tmp)
@@ -42,7 +43,39 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], Any], suffix: s
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+    _fsync_dir(path.parent)  # the rename itself survives a power cut (a kill needs no fsync)
     return path
+
+
+TEMP_MARK = ".tmp"  # atomic_write's temporary files: ".NAME.tmp<random>[suffix]"
+
+
+def is_temporary(name: str) -> bool:
+    """Whether a file name is one of ``atomic_write``'s temporary files."""
+    return name.startswith(".") and TEMP_MARK in name[1:]
+
+
+def remove_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files that killed writers left in ``folder`` (not in its subfolders); the
+    removed paths. Only for the folder's owner: another writer's file in flight would go too."""
+    folder = Path(folder)
+    gone = [p for p in (folder.iterdir() if folder.is_dir() else ()) if p.is_file() and is_temporary(p.name)]
+    for p in gone:
+        p.unlink(missing_ok=True)
+    return gone
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some file systems cannot sync a directory
+        pass
+    finally:
+        os.close(fd)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

@@ -2,8 +2,10 @@
 
 The folder (see ``store``): ``manifest.json`` first (the run's identity, refused with the differences
 named when the folder holds another run), a batch file per finished batch, and ``episodes.csv``,
-``summary.json``, ``table.md``, ``table.tex`` rewritten from every finished episode after each batch.
-Rerunning the same command resumes: only the episodes without a batch file run.
+``summary.json``, ``table.md``, ``table.tex`` and the manifest's account of the run so far rewritten
+after each batch. Rerunning the same command resumes, also after a SIGKILL: only the episodes without a
+batch file run, and the files end as those of an uninterrupted run but for how it ran (the episodes'
+``mean_plan_ms``, the manifest's ``execution`` times, counts and ``workers``).
 """
 
 from __future__ import annotations
@@ -127,7 +129,7 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
     paper, paper_src = report.paper_reference(cfg.agent.name, ident.get("agent_params"))
     label = label or cfg.agent.name
     t_start = time.perf_counter()
-    with store.FolderLock(out_dir):
+    with store.own(out_dir, "batches"):
         stored = store.check_identity(out_dir, ident, derived=("agent_params", "agent_params_digest", "world"))
         wanted = {(m, i) for m in cfg.modes for i in range(cfg.episodes_per_mode)}
         rows = [r for r in store.read_batches(out_dir) if (r["mode"], r["episode"]) in wanted]
@@ -161,6 +163,8 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
                 n_run += len(new)
                 _account(manifest["execution"], task, res)
                 write_outputs(out_dir, cfg, rows, paper, paper_src, complete=len(rows) == len(wanted))
+                # the account so far, which a kill would otherwise take with it
+                store.write_manifest(out_dir, _so_far(manifest, prev, time.perf_counter() - t_start, n_run))
                 bar.update(len(new))
                 bar.set_postfix(collisions=sum(int(r["collided"]) for r in rows))
                 if max_batches is not None and n_batches >= max_batches:
@@ -172,13 +176,18 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
             wall = time.perf_counter() - t_start
             complete = len(rows) == len(wanted)
             summary = write_outputs(out_dir, cfg, rows, paper, paper_src, complete)
-            e = manifest["execution"]
-            e["wall_s"] = round(e["wall_s"] + wall, 3)
-            e["episodes_run"] += n_run
-            e["episodes_per_s"] = round(e["episodes_run"] / e["wall_s"], 4) if e["wall_s"] > 0 else None
+            manifest = _so_far(manifest, prev, wall, n_run)
             manifest["status"] = "complete" if complete else "partial"
             store.write_manifest(out_dir, manifest)
     return RunResult(out_dir, summary, store.sort_rows(rows, cfg.modes), complete, n_run, wall, manifest)
+
+
+def _so_far(manifest: dict, prev: Mapping, wall_s: float, n_run: int) -> dict:
+    """``manifest`` with this call's wall time and episodes so far added to the earlier calls' (``prev``)."""
+    e = {**manifest["execution"], "wall_s": round(prev.get("wall_s", 0.0) + wall_s, 3),
+         "episodes_run": prev.get("episodes_run", 0) + n_run}  # fmt: skip
+    e["episodes_per_s"] = round(e["episodes_run"] / e["wall_s"], 4) if e["wall_s"] > 0 else None
+    return {**manifest, "execution": e}
 
 
 def _account(e: dict, task: BatchTask, res: Mapping) -> None:

@@ -3,7 +3,7 @@
     DIR/manifest.json      the run's identity (``config``) and how it ran; written before any episode
     DIR/batches/*.csv      one file per finished batch, written atomically the moment it finishes
     DIR/episodes.csv       every finished episode, merged from the batch files (rewritten atomically)
-    DIR/.lock              the process that owns the folder (one writer at a time)
+    DIR/.lock              the process that owns the folder (one writer at a time; see FolderLock)
 
 A restarted run reads the batch files, skips their episodes and runs the rest. A run whose ``config``
 differs from the one in DIR/manifest.json is refused with the differing keys named.
@@ -15,13 +15,15 @@ resumed run and an uninterrupted one summarise bit-identical inputs.
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import math
 import os
 import socket
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -164,31 +166,48 @@ def write_manifest(run_dir: Path, manifest: Mapping) -> Path:
 
 
 class FolderLock:
-    """``DIR/.lock`` holding host and pid; a lock whose process is gone (same host) is taken over."""
+    """``DIR/.lock``, held with ``flock`` while a process writes DIR, and naming that process (host, pid).
+
+    The kernel drops an flock when its process dies, however it dies (SIGKILL included), so the lock of
+    a killed run never blocks the restart, and a reused pid cannot keep one alive. The file itself may
+    remain after a kill; it is only a name for the message. Its descriptor is not inherited by workers
+    (Python opens files non-inheritable), so no child can hold a dead run's lock.
+    """
 
     def __init__(self, run_dir: Path):
         self.path = Path(run_dir) / ".lock"
         self.owner = f"{socket.gethostname()} {os.getpid()}"
+        self._fd: int | None = None
 
     def __enter__(self):
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(2):
+        for _ in range(3):
+            fd = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o644)
             try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                if not self._stale():
-                    raise RunMismatch(f"{self.path.parent} is being written by another run ({self._read()}); "
-                                      f"wait for it, or delete {self.path} if that run is gone") from None  # fmt: skip
-                self.path.unlink(missing_ok=True)
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                holder = self._read() or "unknown"
+                raise RunMismatch(f"{self.path.parent} is being written by another run ({holder}); "
+                                  "wait for it to end") from None  # fmt: skip
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:  # its holder ended and removed it between our open and our lock: try the new one
+                os.close(fd)
                 continue
-            with os.fdopen(fd, "w") as f:
-                f.write(self.owner)
+            os.ftruncate(fd, 0)
+            os.write(fd, self.owner.encode())
+            self._fd = fd
             return self
         raise RunMismatch(f"could not take {self.path}")
 
     def __exit__(self, *exc):
-        if self._read() == self.owner:
-            self.path.unlink(missing_ok=True)
+        if self._fd is not None:
+            self.path.unlink(missing_ok=True)  # before the unlock: one who opened it meanwhile sees the inode go
+            os.close(self._fd)
+            self._fd = None
 
     def _read(self) -> str:
         try:
@@ -196,14 +215,12 @@ class FolderLock:
         except OSError:
             return ""
 
-    def _stale(self) -> bool:
-        host, _, pid = self._read().partition(" ")
-        if host != socket.gethostname() or not pid.isdigit():
-            return False
-        try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
-            return True
-        except PermissionError:
-            return False
-        return False
+
+@contextmanager
+def own(run_dir: Path, *subfolders: str) -> Iterator[FolderLock]:
+    """Hold DIR's ``FolderLock``, having removed the temporary files that killed writers left in DIR and
+    its ``subfolders`` (safe only now: no other writer can have one in flight)."""
+    with FolderLock(run_dir) as lock:
+        for folder in (Path(run_dir), *(Path(run_dir) / s for s in subfolders)):
+            aio.remove_temporaries(folder)
+        yield lock

@@ -98,9 +98,10 @@ def ablate(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 0, 
     for cfg in cfgs.values():
         cfg.agent.build(cfg.world)  # every configuration valid before the first runs
     t0 = time.perf_counter()
-    runs = _run_all(cfgs, out_dir, batch_size, executor, workers, backend, address, progress)
-    summaries = {k: r.summary["by_mode"] for k, r in runs.items()}
-    report.write_ablation_tables(out_dir, ablation_rows(), summaries, modes)
+    with store.own(out_dir):  # the tables' folder: one sweep at a time, nothing half-written left
+        runs = _run_all(cfgs, out_dir, batch_size, executor, workers, backend, address, progress)
+        summaries = {k: r.summary["by_mode"] for k, r in runs.items()}
+        report.write_ablation_tables(out_dir, ablation_rows(), summaries, modes)
     return SweepResult(out_dir, summaries, runs, time.perf_counter() - t0)
 
 
@@ -126,28 +127,29 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
     top = store.jsonable({"episodes_per_mode": episodes_per_mode, "seed": seed, "agents": list(agents),
                           "extra": dict(extra or {}),
                           **({"world_overrides": dict(world)} if world else {})})  # fmt: skip
-    with store.FolderLock(out_dir):
+    with store.own(out_dir):  # held to the end: REPRODUCTION.md and the tables are written here too
         stored = store.check_identity(out_dir, top)
         store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()})
-    t0 = time.perf_counter()
-    ex = executor_lib.make_executor(backend, workers, address)
-    try:
-        abl = ablate(out_dir / "ablation", episodes_per_mode=episodes_per_mode, seed=seed, extra=extra, world=world,
-                     batch_size=batch_size, progress=progress, executor=ex, factory=factory)  # fmt: skip
-        base_runs = _run_all(others, out_dir / "baseline", batch_size, ex, None, backend, address, progress)
-    finally:
-        ex.close()
-    wall = time.perf_counter() - t0
-    baseline = {a: r.summary["by_mode"] for a, r in base_runs.items()}
-    if "active_inference" in agents:
-        baseline["active_inference"] = abl.summaries[ablation_label(DEFAULT_RHO, DEFAULT_B0)]
-    runs = {f"baseline/{a}": r for a, r in base_runs.items()} | {f"ablation/{k}": r for k, r in abl.runs.items()}
-    text = report.reproduction_md(baseline, abl.summaries, ablation_rows(), runs, wall_s=wall, totals=throughput(runs),
-                                  estimate_s=estimate_full_s(runs, 120, ex.workers), episodes_per_mode=episodes_per_mode,
-                                  extra=dict(extra or {}), world=dict(world), workers=ex.workers)  # fmt: skip
-    aio.atomic_write_text(out_dir / "REPRODUCTION.md", text)
-    report.write_baseline_tables(out_dir, baseline)
-    return out_dir / "REPRODUCTION.md"
+        t0 = time.perf_counter()
+        ex = executor_lib.make_executor(backend, workers, address)
+        try:
+            abl = ablate(out_dir / "ablation", episodes_per_mode=episodes_per_mode, seed=seed, extra=extra, world=world,
+                         batch_size=batch_size, progress=progress, executor=ex, factory=factory)  # fmt: skip
+            base_runs = _run_all(others, out_dir / "baseline", batch_size, ex, None, backend, address, progress)
+        finally:
+            ex.close()
+        wall = time.perf_counter() - t0
+        baseline = {a: r.summary["by_mode"] for a, r in base_runs.items()}
+        if "active_inference" in agents:
+            baseline["active_inference"] = abl.summaries[ablation_label(DEFAULT_RHO, DEFAULT_B0)]
+        runs = {f"baseline/{a}": r for a, r in base_runs.items()} | {f"ablation/{k}": r for k, r in abl.runs.items()}
+        text = report.reproduction_md(baseline, abl.summaries, ablation_rows(), runs, wall_s=wall,
+                                      totals=throughput(runs), estimate_s=estimate_full_s(runs, 120, ex.workers),
+                                      episodes_per_mode=episodes_per_mode, extra=dict(extra or {}), world=dict(world),
+                                      workers=ex.workers)  # fmt: skip
+        aio.atomic_write_text(out_dir / "REPRODUCTION.md", text)
+        report.write_baseline_tables(out_dir, baseline)
+        return out_dir / "REPRODUCTION.md"
 
 
 # ---- how long it took, and would take ------------------------------------------------------------
