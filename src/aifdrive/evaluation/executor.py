@@ -13,12 +13,15 @@
 
 Every worker runs ``worker_setup`` first: single-threaded XLA (one worker per core is the parallelism)
 and JAX's persistent compilation cache, so a restarted run or a second worker loads compiled code
-instead of compiling again.
+instead of compiling again. A local worker also ends when its parent does (``exit_with_parent``), even
+when the parent is killed with SIGKILL in the middle of a batch.
 """
 
 from __future__ import annotations
 
 import os
+import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from pathlib import Path
@@ -40,13 +43,37 @@ def default_cache_dir() -> str:
     return os.environ.get("AIFDRIVE_JAX_CACHE") or str(Path.home() / ".cache" / "aifdrive" / "jax")
 
 
-def worker_setup(single_thread: bool = True, cache_dir: str | None = None) -> None:
-    """Run in each worker before its first computation (XLA reads its flags when the backend starts)."""
+def worker_setup(single_thread: bool = True, cache_dir: str | None = None, parent_pid: int | None = None) -> None:
+    """Run in each worker before its first computation (XLA reads its flags when the backend starts).
+    ``parent_pid``: the process that started this worker, whose end ends this worker too."""
+    if parent_pid is not None:
+        exit_with_parent(parent_pid)
     if single_thread:
         flags = os.environ.get("XLA_FLAGS", "")
         if "intra_op_parallelism_threads" not in flags:
             os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1".strip()
     enable_compilation_cache(cache_dir)
+
+
+def exit_with_parent(parent_pid: int, poll_s: float = 0.2) -> threading.Thread:
+    """End this process within ``poll_s`` of ``parent_pid`` ending (its parent pid then changes).
+
+    A thread that polls ``os.getppid()``, rather than Linux's ``prctl(PR_SET_PDEATHSIG)``: the death
+    signal fires when the *thread* that forked the child ends, and a process pool starts workers from
+    whichever thread submits first; it also misses a parent that died before the child set it. The
+    poll has neither problem, works beyond Linux, and a pool worker that only waits on its task queue
+    would otherwise notice its parent's death only after the batch it is running (minutes) ends. XLA
+    releases the GIL while it computes, so the thread runs during a batch too. Nothing is lost by the
+    hard exit: workers write no files (the parent alone does)."""
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    t = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
+    t.start()
+    return t
 
 
 def enable_compilation_cache(cache_dir: str | None = None) -> None:
@@ -101,7 +128,8 @@ class LocalExecutor(_Base):
     def __init__(self, workers: int, cache_dir: str | None = None):
         self.workers = max(1, int(workers))
         self._pool = ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=get_context("spawn"), initializer=worker_setup, initargs=(True, cache_dir)
+            max_workers=self.workers, mp_context=get_context("spawn"), initializer=worker_setup,
+            initargs=(True, cache_dir, os.getpid()),
         )
 
     def map_unordered(self, fn, tasks):
