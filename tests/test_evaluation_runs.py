@@ -98,8 +98,10 @@ def test_resume_after_an_interruption_gives_the_same_files(full, tmp_path):
     # what a kill leaves behind: a half-written temporary file and the dead process's lock
     (tmp_path / "batches" / ".hesitant-00004-00004.csv.tmp999").write_text("agent,mo")
     (tmp_path / ".lock").write_text(f"{socket.gethostname()} {2**22 + 4321}")
+    (tmp_path / ".summary.json.tmpab12").write_text("{")
     done = run.evaluate(config(), tmp_path, batch_size=2, workers=0, progress=False)
     assert done.complete and done.episodes_run == N * len(MODES) - 4
+    assert not any(p.name.startswith(".") for p in [*tmp_path.iterdir(), *(tmp_path / "batches").iterdir()])
     for f in ("summary.json", "table.md", "table.tex"):
         assert read(tmp_path, f) == read(ref, f), f
     same_floats(outcomes(tmp_path), outcomes(ref))
