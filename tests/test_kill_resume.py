@@ -257,7 +257,7 @@ def test_a_killed_evaluate_resumes_to_the_same_files(reference, tmp_path):
 def test_kills_at_random_moments_of_evaluate_ablate_reproduce(reference, tmp_path):
     """Seven kill points (seeded); the trials are printed (pytest -s)."""
     rng = random.Random(20261215)
-    trials = [[*EVALUATE, "--episodes-per-mode", "8", "--workers", "2"]] * 3
+    trials = [[*EVALUATE, "--episodes-per-mode", "20", "--workers", "2"]] * 3
     trials += [[*ABLATE, "--workers", "2"]] * 2 + [[*REPRODUCE, "--workers", "1"]] * 2
     report = []
     for i, args in enumerate(trials):
