@@ -189,8 +189,8 @@ def assert_same(trial: Path, ref: Path):
 @pytest.fixture(scope="session")
 def reference(tmp_path_factory):
     """``reference(args, warm)``: (folder, wall seconds) of an uninterrupted run of ``args``, made once.
-    ``warm``: the seconds are those of a second run (compiled code then comes from JAX's persistent
-    cache, as in the trials), whose files must equal the first's."""
+    ``warm``: a second run too (compiled code then comes from JAX's persistent cache, as in the trials),
+    whose files must equal the first's; the seconds are the faster run's."""
     made = {}
 
     def get(args, warm=False):
@@ -200,7 +200,7 @@ def reference(tmp_path_factory):
             wall_s = run_to_end(args, out)
             if warm:
                 again = tmp_path_factory.mktemp("reference") / "out"
-                wall_s = run_to_end(args, again)
+                wall_s = min(wall_s, run_to_end(args, again))  # the faster: the other may have met a busy machine
                 assert_same(again, out)
             made[key] = (out, wall_s)
         return made[key]
@@ -255,18 +255,22 @@ def test_a_killed_evaluate_resumes_to_the_same_files(reference, tmp_path):
 
 @pytest.mark.slow
 def test_kills_at_random_moments_of_evaluate_ablate_reproduce(reference, tmp_path):
-    """Seven kill points (seeded); the trials are printed (pytest -s)."""
+    """Seven kill points (seeded; a run that ends before its kill is retried twice); the trials are
+    printed (pytest -s)."""
     rng = random.Random(20261215)
     trials = [[*EVALUATE, "--episodes-per-mode", "20", "--workers", "2"]] * 3
     trials += [[*ABLATE, "--workers", "2"]] * 2 + [[*REPRODUCE, "--workers", "1"]] * 2
     report = []
     for i, args in enumerate(trials):
         ref, wall_s = reference(args, warm=True)
-        delay_s = rng.uniform(0, wall_s)
-        out = tmp_path / f"trial{i}"
-        got = kill_and_resume(args, out, delay_s)
-        assert_same(out, ref)
-        report.append(f"{args[0]:9s} kill at {delay_s:5.1f} s of {wall_s:5.1f} s: killed {got['killed']}, "
-                      f"{got['children_at_kill']} child processes, left {got['left']}; "
-                      f"{got['restarts']} restart(s), identical")  # fmt: skip
+        for attempt in range(3):  # a run that ended before its kill is checked too, then tried again
+            delay_s = rng.uniform(0, wall_s)
+            out = tmp_path / f"trial{i}-{attempt}"
+            got = kill_and_resume(args, out, delay_s)
+            assert_same(out, ref)
+            report.append(f"{args[0]:9s} kill at {delay_s:5.1f} s of {wall_s:5.1f} s: killed {got['killed']}, "
+                          f"{got['children_at_kill']} child processes, left {got['left']}; "
+                          f"{got['restarts']} restart(s), identical")  # fmt: skip
+            if got["killed"]:
+                break
     print("\n" + "\n".join(report))
