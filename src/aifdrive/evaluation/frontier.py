@@ -13,7 +13,6 @@ import csv
 import io
 import json
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, NamedTuple, Sequence
@@ -24,9 +23,8 @@ from aifdrive.agents.registry import AGENTS, LABELS
 from aifdrive.evaluation import report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH
 from aifdrive.evaluation.robustness import point_metrics
-from aifdrive.evaluation.run import now
 from aifdrive.evaluation.spec import AgentSpec, EvalConfig
-from aifdrive.evaluation.sweeps import ablation_configs, run_all
+from aifdrive.evaluation.sweeps import ablation_configs, run_points
 from aifdrive.world.params import MODES, make_params
 
 # Each agent's risk knob. Active inference: the paper's 7 ablation points (rho_H at B0 = 0.8, B0 at
@@ -190,13 +188,10 @@ def frontier(out_dir: Path | str, *, agents: Sequence[str] = tuple(AGENTS), epis
     top = store.jsonable({"experiment": "frontier", "agents": list(agents), "modes": list(modes),
                           "episodes_per_mode": episodes_per_mode, "seed": seed,
                           "points": {a: [p._asdict() for p in pts] for a, pts in grid.items()}})  # fmt: skip
-    with store.FolderLock(out_dir):
-        stored = store.check_identity(out_dir, top)
-        store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()})
-    t0 = time.perf_counter()
-    runs = run_all(cfgs, out_dir, batch_size, None, workers, backend, address, progress)
-    doc = write_tables(out_dir, top, {k: r.rows for k, r in runs.items()}, {k: r.complete for k, r in runs.items()})
-    return FrontierResult(out_dir, doc, runs, time.perf_counter() - t0)
+    doc, runs, wall_s = run_points(out_dir, top, cfgs, lambda rows, complete: write_tables(out_dir, top, rows, complete),
+                                   batch_size=batch_size, workers=workers, backend=backend, address=address,
+                                   progress=progress)  # fmt: skip
+    return FrontierResult(out_dir, doc, runs, wall_s)
 
 
 def collect(top: Mapping, rows: Mapping[str, Sequence[Mapping]], complete: Mapping[str, bool]) -> dict:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, NamedTuple, Sequence
@@ -26,9 +25,8 @@ from aifdrive import io as aio
 from aifdrive.agents.registry import AGENTS, LABELS
 from aifdrive.evaluation import metrics, report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH
-from aifdrive.evaluation.run import now
 from aifdrive.evaluation.spec import AgentSpec, EvalConfig
-from aifdrive.evaluation.sweeps import run_all
+from aifdrive.evaluation.sweeps import run_points
 from aifdrive.world.params import MODES, make_params
 
 
@@ -132,13 +130,10 @@ def robustness(out_dir: Path | str, *, agents: Sequence[str] = tuple(AGENTS), fa
         cfg.agent.build(cfg.world)  # an agent that cannot be built fails now, not hours in
     top = store.jsonable({"experiment": "robustness", "agents": list(agents), "faults": {f: FAULTS[f]._asdict() for f in faults},
                           "modes": list(modes), "episodes_per_mode": episodes_per_mode, "seed": seed})  # fmt: skip
-    with store.FolderLock(out_dir):
-        stored = store.check_identity(out_dir, top)
-        store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()})
-    t0 = time.perf_counter()
-    runs = run_all(cfgs, out_dir, batch_size, None, workers, backend, address, progress)
-    doc = write_tables(out_dir, top, {k: r.rows for k, r in runs.items()}, {k: r.complete for k, r in runs.items()})
-    return RobustnessResult(out_dir, doc, runs, time.perf_counter() - t0)
+    doc, runs, wall_s = run_points(out_dir, top, cfgs, lambda rows, complete: write_tables(out_dir, top, rows, complete),
+                                   batch_size=batch_size, workers=workers, backend=backend, address=address,
+                                   progress=progress)  # fmt: skip
+    return RobustnessResult(out_dir, doc, runs, wall_s)
 
 
 def collect(top: Mapping, rows: Mapping[str, Sequence[Mapping]], complete: Mapping[str, bool]) -> dict:

@@ -81,6 +81,20 @@ def run_all(cfgs: Mapping[str, EvalConfig], out_dir: Path, batch_size, executor,
             ex.close()
 
 
+def run_points(out_dir: Path, top: Mapping, cfgs: Mapping[str, EvalConfig], write: Callable, *, batch_size, workers,
+               backend, address, progress):  # fmt: skip
+    """A sweep of ``evaluate`` points (``robustness``, ``frontier``) under ``out_dir``'s lock, held to the end:
+    the top manifest (a rerun with another ``top`` is refused), every point, then ``write(rows, complete)``
+    (each keyed by point label) for the sweep's tables. Returns (what ``write`` returns, runs, wall s)."""
+    with store.own(out_dir):
+        stored = store.check_identity(out_dir, top)
+        store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()})
+        t0 = time.perf_counter()
+        runs = run_all(cfgs, out_dir, batch_size, None, workers, backend, address, progress)
+        doc = write({k: r.rows for k, r in runs.items()}, {k: r.complete for k, r in runs.items()})
+        return doc, runs, time.perf_counter() - t0
+
+
 def _ablation_evals(episodes_per_mode, seed, modes, extra, world, factory) -> dict[str, EvalConfig]:
     """{run label: EvalConfig} of the ablation, every configuration's agent built (so valid) before any runs."""
     _check_extra(extra)
