@@ -301,6 +301,11 @@ def reproduce(
     typer.echo(f"-> {path}")
 
 
+def _comma_list(text: str | None) -> tuple[str, ...]:
+    """"a, b,,c" -> ("a", "b", "c")."""
+    return tuple(t.strip() for t in (text or "").split(",") if t.strip())
+
+
 @_batch_command
 def robustness(
     out: Path = typer.Option(Path("runs/robustness"), help="output folder: robustness.md/.json/.csv/.png, a run folder per point"),
@@ -318,7 +323,7 @@ def robustness(
     from aifdrive.evaluation import robustness as rob
     from aifdrive.evaluation import spec
 
-    split = lambda text: tuple(t.strip() for t in text.split(",") if t.strip())
+    split = _comma_list
     try:
         rob.check_inputs(split(agents), split(faults), episodes_per_mode)
         res = rob.robustness(out, agents=split(agents), faults=split(faults), episodes_per_mode=episodes_per_mode,
@@ -350,7 +355,7 @@ def frontier(
     from aifdrive.evaluation import frontier as fr
     from aifdrive.evaluation import spec
 
-    split = lambda text: tuple(t.strip() for t in (text or "").split(",") if t.strip())
+    split = _comma_list
     try:
         fr.check_inputs(split(agents), episodes_per_mode)
         res = fr.frontier(out, agents=split(agents), episodes_per_mode=episodes_per_mode, seed=seed,

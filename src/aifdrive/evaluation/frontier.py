@@ -9,20 +9,17 @@ goal, PT). Whether active inference dominates every baseline point is ``dominanc
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, NamedTuple, Sequence
 
-from aifdrive import io as aio
 from aifdrive.agents.ppo_lstm import DEFAULT_CHECKPOINT_DIR, collision_knob
 from aifdrive.agents.registry import AGENTS, LABELS
 from aifdrive.evaluation import report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH
-from aifdrive.evaluation.robustness import point_metrics
+from aifdrive.evaluation.robustness import MD_METRICS, METRIC_COLUMNS, point_metrics, points_csv, write_outputs
 from aifdrive.evaluation.spec import AgentSpec, EvalConfig
 from aifdrive.evaluation.sweeps import ablation_configs, run_points
 from aifdrive.world.params import MODES, make_params
@@ -207,24 +204,12 @@ def collect(top: Mapping, rows: Mapping[str, Sequence[Mapping]], complete: Mappi
             "dominance": dominance(pts) if "active_inference" in top["agents"] else []}  # fmt: skip
 
 
-CSV_COLUMNS = ("agent", "label", "knobs", "run_dir", "complete", "on_front", "n_episodes", "n_collided", "n_timed_out",
-               "n_reached_goal", "collision_rate", "collision_rate_se", "timeout_rate", "timeout_rate_se",
-               "time_to_goal_s", "time_to_goal_s_se", "pass_time_s", "pass_time_s_se")  # fmt: skip
-MD_METRICS = (("collision_rate", "CR ↓"), ("timeout_rate", "timeouts ↓"), ("time_to_goal_s", "TTG [s] ↓"),
-              ("pass_time_s", "PT [s] ↓"))  # fmt: skip
+CSV_COLUMNS = ("agent", "label", "knobs", "run_dir", "complete", "on_front", *METRIC_COLUMNS)
 
 
 def _csv(doc: Mapping) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CSV_COLUMNS)
-    for pt in doc["points"]:
-        flat = {**pt, "knobs": json.dumps(pt["knobs"], sort_keys=True), "on_front": pt["label"] in doc["fronts"][pt["agent"]]}
-        for m, _ in MD_METRICS:
-            v = pt[m] or {}
-            flat[m], flat[f"{m}_se"] = v.get("mean"), v.get("se")
-        w.writerow(["" if flat[c] is None else flat[c] for c in CSV_COLUMNS])
-    return buf.getvalue()
+    return points_csv(doc["points"], CSV_COLUMNS, lambda pt: {"knobs": json.dumps(pt["knobs"], sort_keys=True),
+                                                             "on_front": pt["label"] in doc["fronts"][pt["agent"]]})
 
 
 def markdown(doc: Mapping) -> str:
@@ -247,10 +232,7 @@ def markdown(doc: Mapping) -> str:
 def write_tables(out_dir: Path, top: Mapping, rows: Mapping[str, Sequence[Mapping]], complete: Mapping[str, bool]) -> dict:
     """frontier.json, .csv, .md from the runs' episodes (each written atomically)."""
     doc = store.jsonable(collect(top, rows, complete))
-    aio.write_json(out_dir / "frontier.json", doc)
-    aio.atomic_write_text(out_dir / "frontier.csv", _csv(doc))
-    aio.atomic_write_text(out_dir / "frontier.md", markdown(doc))
-    return doc
+    return write_outputs(out_dir, "frontier", doc, _csv(doc), markdown(doc))
 
 
 def read(out_dir: Path | str) -> dict:

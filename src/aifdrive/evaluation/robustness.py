@@ -150,24 +150,35 @@ def collect(top: Mapping, rows: Mapping[str, Sequence[Mapping]], complete: Mappi
     return {**top, "time_limit_s": cap_s, "definitions": DEFINITIONS.format(cap=cap_s), "points": out}
 
 
-CSV_COLUMNS = ("agent", "fault", "level", "unit", "run_dir", "complete", "n_episodes", "n_collided", "n_timed_out",
-               "n_reached_goal", "collision_rate", "collision_rate_se", "timeout_rate", "timeout_rate_se",
-               "time_to_goal_s", "time_to_goal_s_se", "pass_time_s", "pass_time_s_se")  # fmt: skip
+# a sweep point's metrics (``point_metrics``): as table columns, and as CSV columns (mean, then its SE)
 MD_METRICS = (("collision_rate", "CR ↓"), ("timeout_rate", "timeouts ↓"), ("time_to_goal_s", "TTG [s] ↓"),
               ("pass_time_s", "PT [s] ↓"))  # fmt: skip
+METRIC_COLUMNS = ("n_episodes", "n_collided", "n_timed_out", "n_reached_goal",
+                  *(c for m, _ in MD_METRICS for c in (m, f"{m}_se")))  # fmt: skip
+CSV_COLUMNS = ("agent", "fault", "level", "unit", "run_dir", "complete", *METRIC_COLUMNS)
 
 
-def _csv(doc: Mapping) -> str:
+def points_csv(points: Sequence[Mapping], columns: Sequence[str], extra=lambda pt: {}) -> str:
+    """CSV text of sweep points, one row each: ``columns`` of the point (``extra(pt)`` adds or replaces
+    fields), each metric of ``MD_METRICS`` as its mean and standard error; None as an empty cell."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CSV_COLUMNS)
-    for pt in doc["points"]:
-        flat = dict(pt)
+    w.writerow(columns)
+    for pt in points:
+        flat = {**pt, **extra(pt)}
         for m, _ in MD_METRICS:
             v = pt[m] or {}
             flat[m], flat[f"{m}_se"] = v.get("mean"), v.get("se")
-        w.writerow(["" if flat[c] is None else flat[c] for c in CSV_COLUMNS])
+        w.writerow(["" if flat[c] is None else flat[c] for c in columns])
     return buf.getvalue()
+
+
+def write_outputs(out_dir: Path, name: str, doc: Mapping, csv_text: str, md_text: str) -> Mapping:
+    """NAME.json, NAME.csv, NAME.md of a sweep in ``out_dir``, each written atomically; returns ``doc``."""
+    aio.write_json(out_dir / f"{name}.json", doc)
+    aio.atomic_write_text(out_dir / f"{name}.csv", csv_text)
+    aio.atomic_write_text(out_dir / f"{name}.md", md_text)
+    return doc
 
 
 def markdown(doc: Mapping) -> str:
@@ -194,7 +205,4 @@ def markdown(doc: Mapping) -> str:
 def write_tables(out_dir: Path, top: Mapping, rows: Mapping[str, Sequence[Mapping]], complete: Mapping[str, bool]) -> dict:
     """robustness.json, .csv, .md from the runs' episodes (each written atomically)."""
     doc = store.jsonable(collect(top, rows, complete))
-    aio.write_json(out_dir / "robustness.json", doc)
-    aio.atomic_write_text(out_dir / "robustness.csv", _csv(doc))
-    aio.atomic_write_text(out_dir / "robustness.md", markdown(doc))
-    return doc
+    return write_outputs(out_dir, "robustness", doc, points_csv(doc["points"], CSV_COLUMNS), markdown(doc))
