@@ -129,7 +129,8 @@ CASES = [
         (["--episodes-per-mode", "0"], "--episodes-per-mode"),
         (["--modes", "nope"], "nope"),
         (["--ppo-checkpoints", "/nonexistent/ppo"], "--ppo-checkpoints"),
-        *BATCHING,
+        (["-p", "mode=1"], "--modes"),
+        *BATCHING, *WORLD,
     ]],
     (["frontier", "--out", "{file}"], "out"),
     (["reproduce", "--frontier", "{out}", "--out", "{out}"], "--frontier"),  # a folder without frontier.json

@@ -100,6 +100,8 @@ def test_resume_after_completion_does_no_work(sweep):
     assert sum(r.episodes_run for r in res.runs.values()) == 0 and (out / "frontier.json").read_text() == before
     with pytest.raises(store.RunMismatch, match="episodes_per_mode"):
         fr.frontier(out, **{**kw, "episodes_per_mode": 2})
+    with pytest.raises(store.RunMismatch, match="world_overrides"):  # -p is part of the sweep's identity
+        fr.frontier(out, **{**kw, "world": {"max_steps": 20}})
 
 
 def test_ppo_points_are_labelled_by_each_checkpoints_collision_knob(tmp_path):

@@ -1,5 +1,5 @@
-"""Kill anywhere, lose nothing: ``aifdrive evaluate`` / ``ablate`` / ``reproduce`` killed with SIGKILL at a
-random moment and started again with the same arguments end with the files of an uninterrupted run, no
+"""Kill anywhere, lose nothing: ``aifdrive evaluate`` / ``ablate`` / ``reproduce`` / ``frontier`` /
+``robustness`` killed with SIGKILL at a random moment and started again with the same arguments end with the files of an uninterrupted run, no
 temporary or lock file left, and no process of the killed run alive.
 
 Each command runs in a subprocess (``python -m aifdrive.cli``) carrying a marker in its environment, which
@@ -49,6 +49,9 @@ ABLATE = ["ablate", "--modes", "sudden_stop", "--episodes-per-mode", "1", "--bat
           *TINY_AIF]  # fmt: skip
 REPRODUCE = ["reproduce", "--agents", "reactive", "--episodes-per-mode", "1", "--batch-size", "1", "--no-progress",
              *TINY_AIF]  # fmt: skip
+SWEEP = ["--modes", "hesitant,sudden_stop", "--episodes-per-mode", "2", "--batch-size", "1", "--no-progress"]
+FRONTIER = ["frontier", "--agents", "reactive,ppo_lstm", *SWEEP]
+ROBUSTNESS = ["robustness", "--agents", "reactive", "--faults", "miss", *SWEEP]
 
 
 # ---- processes ----------------------------------------------------------------------------------
@@ -165,6 +168,9 @@ def contents(root: Path) -> dict:
     assert not left, f"left behind in {root}: {left}"
     out = {}
     for p in files:
+        if p.suffix == ".png":  # a sweep's figure, drawn from its tables: the same bytes
+            out[str(p.relative_to(root))] = p.read_bytes()
+            continue
         text = p.read_text(encoding="utf-8").replace(str(root), "<out>")
         if p.suffix == ".csv":
             text = mask_csv(text)
@@ -269,6 +275,26 @@ def test_kills_at_random_moments_of_evaluate_ablate_reproduce(reference, tmp_pat
             got = kill_and_resume(args, out, delay_s)
             assert_same(out, ref)
             report.append(f"{args[0]:9s} kill at {delay_s:5.1f} s of {wall_s:5.1f} s: killed {got['killed']}, "
+                          f"{got['children_at_kill']} child processes, left {got['left']}; "
+                          f"{got['restarts']} restart(s), identical")  # fmt: skip
+            if got["killed"]:
+                break
+    print("\n" + "\n".join(report))
+
+
+@pytest.mark.slow
+def test_kills_at_random_moments_of_frontier_and_robustness(reference, tmp_path):
+    """The two sweeps of evaluate runs, one kill point each (seeded; retried if the run ends first)."""
+    rng = random.Random(20261216)
+    report = []
+    for i, args in enumerate([[*FRONTIER, "--workers", "2"], [*ROBUSTNESS, "--workers", "2"]]):
+        ref, wall_s = reference(args, warm=True)
+        for attempt in range(3):
+            delay_s = rng.uniform(0, wall_s)
+            out = tmp_path / f"trial{i}-{attempt}"
+            got = kill_and_resume(args, out, delay_s)
+            assert_same(out, ref)
+            report.append(f"{args[0]:10s} kill at {delay_s:5.1f} s of {wall_s:5.1f} s: killed {got['killed']}, "
                           f"{got['children_at_kill']} child processes, left {got['left']}; "
                           f"{got['restarts']} restart(s), identical")  # fmt: skip
             if got["killed"]:

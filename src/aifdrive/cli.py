@@ -345,6 +345,7 @@ def frontier(
     agents: str = typer.Option(",".join(AGENTS), help="agents, comma-separated"),
     ppo_checkpoints: Optional[str] = typer.Option(None, help="PPO-LSTM checkpoint folders, comma-separated [default: the shipped policy]"),
     modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -359,7 +360,8 @@ def frontier(
     try:
         fr.check_inputs(split(agents), episodes_per_mode)
         res = fr.frontier(out, agents=split(agents), episodes_per_mode=episodes_per_mode, seed=seed,
-                          modes=spec.parse_modes(modes), ppo_checkpoints=split(ppo_checkpoints), **batching._asdict())  # fmt: skip
+                          modes=spec.parse_modes(modes), ppo_checkpoints=split(ppo_checkpoints),
+                          world=_world(param, "choose the modes with --modes"), **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     from aifdrive.viz import frontier as fr_fig

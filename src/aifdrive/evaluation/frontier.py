@@ -13,14 +13,14 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, NamedTuple, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 from aifdrive.agents.ppo_lstm import DEFAULT_CHECKPOINT_DIR, collision_knob
 from aifdrive.agents.registry import AGENTS, LABELS
 from aifdrive.evaluation import report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH
 from aifdrive.evaluation.robustness import MD_METRICS, METRIC_COLUMNS, point_metrics, points_csv, write_outputs
-from aifdrive.evaluation.spec import AgentSpec, EvalConfig
+from aifdrive.evaluation.spec import AgentSpec, EvalConfig, world_items
 from aifdrive.evaluation.sweeps import ablation_configs, run_points
 from aifdrive.world.params import MODES, make_params
 
@@ -168,23 +168,27 @@ class FrontierResult:
 
 def frontier(out_dir: Path | str, *, agents: Sequence[str] = tuple(AGENTS), episodes_per_mode: int = 120,
              seed: int = 0, modes: Sequence[str] = MODES, ppo_checkpoints: Sequence[str | Path] = (),
-             grid: Mapping[str, Sequence[Point]] | None = None, batch_size: int = DEFAULT_BATCH,
+             grid: Mapping[str, Sequence[Point]] | None = None, world: Mapping[str, Any] | None = None,
+             batch_size: int = DEFAULT_BATCH,
              workers: int | None = None, backend: str = "local", address: str | None = None,
              progress: bool = True) -> FrontierResult:  # fmt: skip
     """Every point of ``agents`` as an ``evaluate`` run in ``out_dir/<agent>/<label>``, then the tables.
-    ``grid`` replaces an agent's points (``default_grid`` otherwise). Raises ValueError on bad input before
-    anything is written; rerun to resume."""
+    ``grid`` replaces an agent's points (``default_grid`` otherwise); ``world``: world overrides of every
+    point (``-p``). Raises ValueError on bad input before anything is written; rerun to resume."""
     check_inputs(agents, episodes_per_mode)
+    world = world_items(world)
     agents = tuple(dict.fromkeys(agents))
     grid = {a: list((grid or {}).get(a) or default_grid(a, ppo_checkpoints)) for a in agents}
     out_dir = Path(out_dir)
-    cfgs = {f"{p.agent}/{p.label}": EvalConfig(AgentSpec.of(p.agent, p.overrides), tuple(modes), episodes_per_mode, seed)
+    cfgs = {f"{p.agent}/{p.label}": EvalConfig(AgentSpec.of(p.agent, p.overrides), tuple(modes), episodes_per_mode, seed,
+                                               world)
             for pts in grid.values() for p in pts}  # fmt: skip
     for cfg in cfgs.values():
         cfg.agent.build(cfg.world)  # a bad point fails now, not an hour in
     top = store.jsonable({"experiment": "frontier", "agents": list(agents), "modes": list(modes),
                           "episodes_per_mode": episodes_per_mode, "seed": seed,
-                          "points": {a: [p._asdict() for p in pts] for a, pts in grid.items()}})  # fmt: skip
+                          "points": {a: [p._asdict() for p in pts] for a, pts in grid.items()},
+                          **({"world_overrides": dict(world)} if world else {})})  # fmt: skip
     doc, runs, wall_s = run_points(out_dir, top, cfgs, lambda rows, complete: write_tables(out_dir, top, rows, complete),
                                    batch_size=batch_size, workers=workers, backend=backend, address=address,
                                    progress=progress)  # fmt: skip
