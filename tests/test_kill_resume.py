@@ -1,6 +1,6 @@
 """Kill anywhere, lose nothing: ``aifdrive evaluate`` / ``ablate`` / ``reproduce`` / ``frontier`` /
-``robustness`` killed with SIGKILL at a random moment and started again with the same arguments end with the files of an uninterrupted run, no
-temporary or lock file left, and no process of the killed run alive.
+``robustness`` killed with SIGKILL at a random moment and started again with the same arguments end with
+the files of an uninterrupted run, no temporary or lock file left, and no process of the killed run alive.
 
 Each command runs in a subprocess (``python -m aifdrive.cli``) carrying a marker in its environment, which
 its workers and multiprocessing's helpers inherit: a process is "of the killed run" when its environment
