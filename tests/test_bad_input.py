@@ -81,6 +81,10 @@ CASES = [
         (["--particles", "1.5"], "--particles"),
         (["--policies", "1"], "policies"),
         (["--policies", "200000"], "policies"),
+        (["--agent", "robot"], "--agent"),
+        (["--agent", "ppo_lstm", "--b0", "0.5"], "--b0"),  # an option the agent does not have
+        (["--rho-h", "0.5", "--set", "rho_h=0.4"], "rho_h"),  # one parameter given twice
+        (["--set", "bogus=1"], "bogus"),
         *WORLD,
     ]],
     (["run", "--out", "{file}"], "out"),
