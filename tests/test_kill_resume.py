@@ -259,35 +259,13 @@ def test_a_killed_evaluate_resumes_to_the_same_files(reference, tmp_path):
     assert_same(tmp_path / "out", ref)
 
 
-@pytest.mark.slow
-def test_kills_at_random_moments_of_evaluate_ablate_reproduce(reference, tmp_path):
-    """Seven kill points (seeded; a run that ends before its kill is retried twice); the trials are
-    printed (pytest -s)."""
-    rng = random.Random(20261215)
-    trials = [[*EVALUATE, "--episodes-per-mode", "20", "--workers", "2"]] * 3
-    trials += [[*ABLATE, "--workers", "2"]] * 2 + [[*REPRODUCE, "--workers", "1"]] * 2
+def kill_trials(reference, tmp_path, trials, seed: int) -> None:
+    """Each of ``trials`` (argument lists) killed at a seeded random moment of its uninterrupted run's
+    wall time and resumed; a run that ended before its kill is checked too, then tried again (3 tries).
+    Every trial must end with the reference's files. The trials are printed (pytest -s)."""
+    rng = random.Random(seed)
     report = []
     for i, args in enumerate(trials):
-        ref, wall_s = reference(args, warm=True)
-        for attempt in range(3):  # a run that ended before its kill is checked too, then tried again
-            delay_s = rng.uniform(0, wall_s)
-            out = tmp_path / f"trial{i}-{attempt}"
-            got = kill_and_resume(args, out, delay_s)
-            assert_same(out, ref)
-            report.append(f"{args[0]:9s} kill at {delay_s:5.1f} s of {wall_s:5.1f} s: killed {got['killed']}, "
-                          f"{got['children_at_kill']} child processes, left {got['left']}; "
-                          f"{got['restarts']} restart(s), identical")  # fmt: skip
-            if got["killed"]:
-                break
-    print("\n" + "\n".join(report))
-
-
-@pytest.mark.slow
-def test_kills_at_random_moments_of_frontier_and_robustness(reference, tmp_path):
-    """The two sweeps of evaluate runs, one kill point each (seeded; retried if the run ends first)."""
-    rng = random.Random(20261216)
-    report = []
-    for i, args in enumerate([[*FRONTIER, "--workers", "2"], [*ROBUSTNESS, "--workers", "2"]]):
         ref, wall_s = reference(args, warm=True)
         for attempt in range(3):
             delay_s = rng.uniform(0, wall_s)
@@ -300,3 +278,17 @@ def test_kills_at_random_moments_of_frontier_and_robustness(reference, tmp_path)
             if got["killed"]:
                 break
     print("\n" + "\n".join(report))
+
+
+@pytest.mark.slow
+def test_kills_at_random_moments_of_evaluate_ablate_reproduce(reference, tmp_path):
+    """Seven kill points (seeded)."""
+    trials = [[*EVALUATE, "--episodes-per-mode", "20", "--workers", "2"]] * 3
+    trials += [[*ABLATE, "--workers", "2"]] * 2 + [[*REPRODUCE, "--workers", "1"]] * 2
+    kill_trials(reference, tmp_path, trials, seed=20261215)
+
+
+@pytest.mark.slow
+def test_kills_at_random_moments_of_frontier_and_robustness(reference, tmp_path):
+    """The two sweeps of evaluate runs, one kill point each (seeded)."""
+    kill_trials(reference, tmp_path, [[*FRONTIER, "--workers", "2"], [*ROBUSTNESS, "--workers", "2"]], seed=20261216)
