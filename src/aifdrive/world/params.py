@@ -150,8 +150,6 @@ _PAIRS = [(n[: -len("_lo" + s)], s) for n in EnvParams.__dataclass_fields__ for 
 
 def validate(p: EnvParams) -> None:
     """Raise ValueError naming the first parameter outside its allowed range."""
-    if isinstance(p.obs_latency_steps, bool) or not isinstance(p.obs_latency_steps, int):
-        raise ValueError(f"obs_latency_steps must be an integer in [0, {MAX_OBS_LATENCY_STEPS}]; got {p.obs_latency_steps!r}")
     config.check_ranges(p)
     for base, suffix in _PAIRS:
         lo_v, hi_v = getattr(p, f"{base}_lo{suffix}"), getattr(p, f"{base}_hi{suffix}")
