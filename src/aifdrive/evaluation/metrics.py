@@ -69,18 +69,19 @@ def mean_se(values: Iterable[float]) -> dict | None:
     return {"mean": float(np.mean(x)), "se": se, "n": int(x.size)}
 
 
-def _col(rows: Sequence[Mapping], key: str) -> np.ndarray:
+def column(rows: Sequence[Mapping], key: str) -> np.ndarray:
+    """One column of episode rows as float64 (bools as 0 / 1)."""
     return np.asarray([float(r[key]) for r in rows], dtype=np.float64)
 
 
 def summarize(rows: Sequence[Mapping], ttc_cap_s: float = TTC_CAP_S) -> dict:
     """Counts and the five metrics of a set of episodes (dicts with collided, passed, pass_time_s,
     min_distance_m, min_ttc_s)."""
-    collided = _col(rows, "collided").astype(bool)
+    collided = column(rows, "collided").astype(bool)
     ok = ~collided
-    reached = _col(rows, "passed").astype(bool) & ok  # a collision on the goal line is a collision
-    dist = _col(rows, "min_distance_m")
-    ttc = np.minimum(_col(rows, "min_ttc_s"), ttc_cap_s)
+    reached = column(rows, "passed").astype(bool) & ok  # a collision on the goal line is a collision
+    dist = column(rows, "min_distance_m")
+    ttc = np.minimum(column(rows, "min_ttc_s"), ttc_cap_s)
     return {
         "n_episodes": len(rows),
         "n_collided": int(collided.sum()),
@@ -88,7 +89,7 @@ def summarize(rows: Sequence[Mapping], ttc_cap_s: float = TTC_CAP_S) -> dict:
         "n_timed_out": int((ok & ~reached).sum()),
         "pass_rate": mean_se(ok.astype(float)),
         "collision_rate": mean_se(collided.astype(float)),
-        "pass_time_s": mean_se(_col(rows, "pass_time_s")[reached]),
+        "pass_time_s": mean_se(column(rows, "pass_time_s")[reached]),
         "min_distance_m": mean_se(dist[ok & np.isfinite(dist)]),
         "min_ttc_s": mean_se(ttc[ok]),
         **_lane_and_centre(rows, ok),
@@ -99,10 +100,10 @@ def _lane_and_centre(rows: Sequence[Mapping], ok: np.ndarray) -> dict:
     """mean_se of min_centre_distance_m (MD's population), max_y_m and oncoming_lane_s (every run);
     None for a column the rows lack."""
     has = lambda key: all(key in r for r in rows)
-    centre = _col(rows, "min_centre_distance_m") if has("min_centre_distance_m") else None
+    centre = column(rows, "min_centre_distance_m") if has("min_centre_distance_m") else None
     return {
         "min_centre_distance_m": None if centre is None else mean_se(centre[ok & np.isfinite(centre)]),
-        **{k: mean_se(_col(rows, k)) if has(k) else None for k in ("max_y_m", "oncoming_lane_s")},
+        **{k: mean_se(column(rows, k)) if has(k) else None for k in ("max_y_m", "oncoming_lane_s")},
     }
 
 

@@ -95,15 +95,16 @@ def check_inputs(agents: Sequence[str], faults: Sequence[str], episodes_per_mode
 
 
 def point_metrics(rows: Sequence[Mapping], cap_s: float) -> dict:
-    """CR, timeouts, TTG, PT (``DEFINITIONS``) of a point's episodes (episodes.csv rows)."""
-    col = lambda k: np.asarray([float(r[k]) for r in rows], dtype=np.float64)
-    collided, passed, timed_out = col("collided") > 0.5, col("passed") > 0.5, col("timed_out") > 0.5
-    ttg = np.where(passed, col("pass_time_s"), cap_s)[~collided]
+    """CR, timeouts, TTG, PT (``DEFINITIONS``) of a point's episodes (episodes.csv rows): the counts, CR
+    and PT of ``metrics.summarize``, with the timeout rate and the time to goal beside them."""
+    s = metrics.summarize(rows)
+    collided = metrics.column(rows, "collided") > 0.5
+    reached = (metrics.column(rows, "passed") > 0.5) & ~collided  # as summarize: a collision is no pass
+    ttg = np.where(reached, metrics.column(rows, "pass_time_s"), cap_s)[~collided]
     return {
-        "n_episodes": len(rows), "n_collided": int(collided.sum()), "n_timed_out": int(timed_out.sum()),
-        "n_reached_goal": int(passed.sum()),
-        "collision_rate": metrics.mean_se(collided.astype(float)), "timeout_rate": metrics.mean_se(timed_out.astype(float)),
-        "time_to_goal_s": metrics.mean_se(ttg), "pass_time_s": metrics.mean_se(col("pass_time_s")[passed]),
+        **{k: s[k] for k in ("n_episodes", "n_collided", "n_timed_out", "n_reached_goal", "collision_rate")},
+        "timeout_rate": metrics.mean_se((~collided & ~reached).astype(float)),
+        "time_to_goal_s": metrics.mean_se(ttg), "pass_time_s": s["pass_time_s"],
     }  # fmt: skip
 
 
