@@ -14,6 +14,7 @@ from typing import List, NamedTuple, Optional, get_type_hints
 import typer
 from typer.core import TyperGroup
 
+from aifdrive import io as aio
 from aifdrive.agents.registry import AGENTS
 from aifdrive.evaluation.batch import DEFAULT_BATCH
 from aifdrive.world.params import MODE_NAMES
@@ -67,6 +68,11 @@ def _world(items: list[str] | None, mode_hint: str) -> dict:
     from aifdrive.evaluation.spec import world_items
 
     return dict(world_items(parse_overrides(items), mode_hint=mode_hint))
+
+
+def _comma_list(text: str | None) -> tuple[str, ...]:
+    """"a, b,,c" -> ("a", "b", "c")."""
+    return tuple(t.strip() for t in (text or "").split(",") if t.strip())
 
 
 def _bad_input(err: Exception) -> typer.Exit:
@@ -210,8 +216,10 @@ def _batch_command(command):
             raise _bad_input(ValueError(f"--backend must be one of {', '.join(executor.BACKENDS)}; got {b.backend!r}"))
         if b.address and b.backend != "ray":
             raise _bad_input(ValueError("--address needs --backend ray"))
-        if kw["out"].exists() and not kw["out"].is_dir():
-            raise _bad_input(ValueError(f"out must be a directory; {kw['out']} is a file"))
+        try:
+            aio.check_out_dir(kw["out"])
+        except ValueError as err:
+            raise _bad_input(err) from None
         return command(**kw, batching=b)
 
     run.__signature__ = sig.replace(parameters=[*own, *batch])
@@ -290,7 +298,7 @@ def reproduce(
     from aifdrive.evaluation import spec, sweeps
 
     try:
-        names = tuple(a.strip() for a in agents.split(",") if a.strip())
+        names = _comma_list(agents)
         comparison = None if frontier is None else fr.comparison_md(fr.read(frontier))
         path = sweeps.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names,
                                 extra=spec.parse_set(set_), world=_world(param, "reproduce runs every mode"),
@@ -299,11 +307,6 @@ def reproduce(
         raise _bad_input(err) from None
     typer.echo(path.read_text().split("\n## Comparison")[0])
     typer.echo(f"-> {path}")
-
-
-def _comma_list(text: str | None) -> tuple[str, ...]:
-    """"a, b,,c" -> ("a", "b", "c")."""
-    return tuple(t.strip() for t in (text or "").split(",") if t.strip())
 
 
 @_batch_command
@@ -323,10 +326,8 @@ def robustness(
     from aifdrive.evaluation import robustness as rob
     from aifdrive.evaluation import spec
 
-    split = _comma_list
     try:
-        rob.check_inputs(split(agents), split(faults), episodes_per_mode)
-        res = rob.robustness(out, agents=split(agents), faults=split(faults), episodes_per_mode=episodes_per_mode,
+        res = rob.robustness(out, agents=_comma_list(agents), faults=_comma_list(faults), episodes_per_mode=episodes_per_mode,
                              seed=seed, modes=spec.parse_modes(modes), **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
@@ -356,11 +357,9 @@ def frontier(
     from aifdrive.evaluation import frontier as fr
     from aifdrive.evaluation import spec
 
-    split = _comma_list
     try:
-        fr.check_inputs(split(agents), episodes_per_mode)
-        res = fr.frontier(out, agents=split(agents), episodes_per_mode=episodes_per_mode, seed=seed,
-                          modes=spec.parse_modes(modes), ppo_checkpoints=split(ppo_checkpoints),
+        res = fr.frontier(out, agents=_comma_list(agents), episodes_per_mode=episodes_per_mode, seed=seed,
+                          modes=spec.parse_modes(modes), ppo_checkpoints=_comma_list(ppo_checkpoints),
                           world=_world(param, "choose the modes with --modes"), **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
@@ -388,8 +387,7 @@ def figures(
     try:  # every input is checked before anything runs
         sim.validate_seed(seed)
         sim.validate_seed(seed + search - 1)
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"out must be a directory; {out} is a file")
+        aio.check_out_dir(out)
     except ValueError as err:
         raise _bad_input(err) from None
     t0 = time.perf_counter()
@@ -415,8 +413,7 @@ def train_ppo(
 
     try:
         cfg = make_reward(reward, collision_log_prob=collision_log_prob, collision_penalty=collision_penalty)
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"out must be a directory; {out} is a file")
+        aio.check_out_dir(out)
     except ValueError as err:
         raise _bad_input(err) from None
     try:

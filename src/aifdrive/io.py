@@ -78,6 +78,14 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def check_out_dir(path: str | os.PathLike) -> Path:
+    """``path`` as a Path, or a ValueError when it names a file: a command writes a folder there."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"out must be a directory; {path} is a file")
+    return path
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` (UTF-8, newlines as given) to ``path`` atomically."""
 

@@ -21,7 +21,7 @@ from aifdrive.evaluation import report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH
 from aifdrive.evaluation.robustness import MD_METRICS, METRIC_COLUMNS, point_metrics, points_csv, write_outputs
 from aifdrive.evaluation.spec import AgentSpec, EvalConfig, world_items
-from aifdrive.evaluation.sweeps import ablation_configs, run_points
+from aifdrive.evaluation.sweeps import ablation_configs, check_points_inputs, run_points
 from aifdrive.world.params import MODES, make_params
 
 # Each agent's risk knob. Active inference: the paper's 7 ablation points (rho_H at B0 = 0.8, B0 at
@@ -84,17 +84,6 @@ def ppo_points(checkpoints: Sequence[str | Path]) -> list[Point]:
         seen.add(label)
         out.append(Point("ppo_lstm", label, {knob: value, "checkpoint_dir": str(d)}, {"checkpoint_dir": str(d)}))
     return out
-
-
-def check_inputs(agents: Sequence[str], episodes_per_mode: int) -> None:
-    """ValueError naming the first bad input, before anything is written."""
-    if not agents:
-        raise ValueError(f"--agents is empty; agents are {', '.join(AGENTS)}")
-    for a in agents:
-        if a not in AGENTS:
-            raise ValueError(f"unknown agent {a!r} in --agents; agents are {', '.join(AGENTS)}")
-    if isinstance(episodes_per_mode, bool) or not isinstance(episodes_per_mode, int) or episodes_per_mode < 1:
-        raise ValueError(f"--episodes-per-mode must be an integer >= 1; got {episodes_per_mode!r}")
 
 
 # ---- the Pareto front and the dominance statement (pure, on point records) ----------------------
@@ -175,7 +164,7 @@ def frontier(out_dir: Path | str, *, agents: Sequence[str] = tuple(AGENTS), epis
     """Every point of ``agents`` as an ``evaluate`` run in ``out_dir/<agent>/<label>``, then the tables.
     ``grid`` replaces an agent's points (``default_grid`` otherwise); ``world``: world overrides of every
     point (``-p``). Raises ValueError on bad input before anything is written; rerun to resume."""
-    check_inputs(agents, episodes_per_mode)
+    check_points_inputs(agents, episodes_per_mode)
     world = world_items(world)
     agents = tuple(dict.fromkeys(agents))
     grid = {a: list((grid or {}).get(a) or default_grid(a, ppo_checkpoints)) for a in agents}

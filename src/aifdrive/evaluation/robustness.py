@@ -26,7 +26,7 @@ from aifdrive.agents.registry import AGENTS, LABELS
 from aifdrive.evaluation import metrics, report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH
 from aifdrive.evaluation.spec import AgentSpec, EvalConfig
-from aifdrive.evaluation.sweeps import run_points
+from aifdrive.evaluation.sweeps import check_points_inputs, run_points
 from aifdrive.world.params import MODES, make_params
 
 
@@ -80,18 +80,12 @@ def points(faults: Sequence[str]) -> list[tuple[str | None, float, dict]]:
 
 def check_inputs(agents: Sequence[str], faults: Sequence[str], episodes_per_mode: int) -> None:
     """ValueError naming the first bad input, before anything is written."""
-    if not agents:
-        raise ValueError(f"--agents is empty; agents are {', '.join(AGENTS)}")
-    for a in agents:
-        if a not in AGENTS:
-            raise ValueError(f"unknown agent {a!r} in --agents; agents are {', '.join(AGENTS)}")
+    check_points_inputs(agents, episodes_per_mode)
     if not faults:
         raise ValueError(f"--faults is empty; faults are {', '.join(FAULTS)}")
     for f in faults:
         if f not in FAULTS:
             raise ValueError(f"unknown fault {f!r} in --faults; faults are {', '.join(FAULTS)}")
-    if isinstance(episodes_per_mode, bool) or not isinstance(episodes_per_mode, int) or episodes_per_mode < 1:
-        raise ValueError(f"--episodes-per-mode must be an integer >= 1; got {episodes_per_mode!r}")
 
 
 def point_metrics(rows: Sequence[Mapping], cap_s: float) -> dict:

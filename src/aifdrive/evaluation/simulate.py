@@ -100,9 +100,7 @@ def check_inputs(mode: str, seed: int, out_dir: str | os.PathLike, overrides: di
     """(params, seed) for ``simulate``, or a ValueError naming the bad input and what is allowed."""
     seed = validate_seed(seed)
     params = make_params(mode, **(overrides or {}))
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"out must be a directory; {out} is a file")
+    aio.check_out_dir(out_dir)
     return params, seed
 
 

@@ -81,6 +81,18 @@ def run_all(cfgs: Mapping[str, EvalConfig], out_dir: Path, batch_size, executor,
             ex.close()
 
 
+def check_points_inputs(agents: Sequence[str], episodes_per_mode: int) -> None:
+    """ValueError naming the first bad input of a sweep of points (``robustness``, ``frontier``): no or
+    an unknown agent in ``--agents``, an ``--episodes-per-mode`` below 1; before anything is written."""
+    if not agents:
+        raise ValueError(f"--agents is empty; agents are {', '.join(AGENTS)}")
+    for a in agents:
+        if a not in AGENTS:
+            raise ValueError(f"unknown agent {a!r} in --agents; agents are {', '.join(AGENTS)}")
+    if isinstance(episodes_per_mode, bool) or not isinstance(episodes_per_mode, int) or episodes_per_mode < 1:
+        raise ValueError(f"--episodes-per-mode must be an integer >= 1; got {episodes_per_mode!r}")
+
+
 def run_points(out_dir: Path, top: Mapping, cfgs: Mapping[str, EvalConfig], write: Callable, *, batch_size, workers,
                backend, address, progress):  # fmt: skip
     """A sweep of ``evaluate`` points (``robustness``, ``frontier``) under ``out_dir``'s lock, held to the end:
