@@ -149,3 +149,19 @@ def test_the_turning_back_run_that_waited_behind_the_truck_corner_passes():
            for oa in (True, False)}  # fmt: skip
     assert bool(out[True]["passed"]) and not bool(out[True]["collided"])
     assert bool(out[False]["timed_out"])
+
+
+# the options measured against waiting behind a pedestrian who stands in the lane (docs/model.md, Known limits)
+STAND_OFF = dict(margin_speed_mps=10.0, ahead_margin_m=4.0, settle_s=1.0, settled_hazard_per_s=0.1)
+
+
+def test_with_the_stand_off_options_a_pedestrian_halted_in_the_lane_is_passed():
+    """Sudden-stop episode 12 of ``evaluate --seed 0``: the pedestrian halts 1.4 m into the ego lane (y = -0.31)
+    for good. As shipped the agent stops 2 m short of it and waits out the run; with the speed margin, the
+    ahead margin and the settle rule it holds back and steers round it."""
+    env = make_params("sudden_stop")
+    key = jax.random.PRNGKey(spec.episode_seed(0, "sudden_stop", 12))
+    out = {name: jax.jit(lambda k, kw=kw: rollout.outcome(k, active_inference.make(make_params("random"), **kw), env))(key)
+           for name, kw in (("options", STAND_OFF), ("shipped", {}))}  # fmt: skip
+    assert bool(out["options"]["passed"]) and not bool(out["options"]["collided"])
+    assert bool(out["shipped"]["timed_out"])

@@ -455,3 +455,20 @@ def test_update_vmaps_over_a_batch_of_beliefs():
         single = JIT["update"](keys[i], jax.tree.map(lambda a: a[i], beliefs), obs[i], ENV, BP)
         for got, want in zip(jax.tree.leaves(jax.tree.map(lambda a: a[i], batched)), jax.tree.leaves(single)):
             np.testing.assert_allclose(np.asarray(got, np.float32), np.asarray(want, np.float32), rtol=1e-5, atol=1e-5)
+
+
+def test_a_pedestrian_seen_standing_settles_after_settle_s_and_a_step_away_resets_it():
+    env = make_params("none")
+    bp = bl.BeliefParams(settle_s=1.0, settled_hazard_per_s=0.1)
+    obs_at = lambda x, y, seen=1.0: jnp.array([0, 0, 10, 0, 0, 0, seen, x, y, 0], jnp.float32)
+    still, t, hazards = jnp.zeros(2), jnp.zeros(()), []
+    for k in range(15):
+        still, t, p = bl.settle(still, t, obs_at(12.0, -1.0 + 0.01 * k), env, bp)
+        hazards.append(float(p.hazard_per_s))
+    assert hazards[:10] == [1.0] * 10 and hazards[11:] == [pytest.approx(0.1)] * 4
+    _, t_moved, p = bl.settle(still, t, obs_at(12.0, 0.0), env, bp)  # 1 m from where it stood
+    assert float(t_moved) == 0.0 and float(p.hazard_per_s) == 1.0
+    _, t_hidden, _ = bl.settle(still, t, obs_at(0.0, 0.0, seen=0.0), env, bp)
+    assert float(t_hidden) == 0.0
+    off = bl.BeliefParams()
+    assert bl.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # settle_s = 0: the constant hazard

@@ -269,3 +269,46 @@ def test_the_reaction_brakes_exactly_as_the_world_does():
         bx, by = efe.braked_position(0.0, y0, vx0, vy0, float(j), ENV)
         np.testing.assert_allclose(np.asarray(bx), np.asarray(xy[:, 0]), atol=1e-4)
         np.testing.assert_allclose(np.asarray(by), np.asarray(xy[:, 1]), atol=1e-4)
+
+
+def test_the_speed_margin_is_full_when_off_and_shrinks_with_the_speed_below_its_speed():
+    off, on = efe.Preferences(), efe.Preferences(margin_speed_mps=10.0)
+    speeds = jnp.array([0.0, 2.5, 5.0, 10.0, 14.0])
+    np.testing.assert_array_equal(np.asarray(efe.speed_margin(speeds, off)), np.full(5, off.safety_margin_m))
+    np.testing.assert_allclose(np.asarray(efe.speed_margin(speeds, on)), [0.0, 0.25, 0.5, 1.0, 1.0], atol=1e-7)
+
+
+@pytest.mark.parametrize("speed_mps", [2.0, 10.0])
+def test_a_speed_margin_frees_a_crawl_past_a_standing_pedestrian_but_not_a_fast_one(speed_mps):
+    """The ego passes a pedestrian standing in view 1.5 m beside its footprint's path (inside the 1 m soft
+    margin, outside the 1 m collision distance). At a crawl the speed margin charges (almost) nothing for it;
+    at 10 m/s it charges the full margin, as without it."""
+    n_t = 40
+    t = jnp.arange(1, n_t + 1) * ENV.dt_s
+    xy = jnp.stack([10.0 - 0.5 * speed_mps * n_t * ENV.dt_s + speed_mps * t, jnp.zeros(n_t)], -1)[None]
+    v = jnp.broadcast_to(jnp.array([speed_mps, 0.0]), (1, n_t, 2))
+    ped = jnp.broadcast_to(jnp.array([10.0, -(0.5 * ENV.ego_width_m + ENV.collision_dist_m + 0.5)]), (1, n_t, 2))
+    cost = {}
+    for v_ref in (0.0, 10.0):
+        prefs = efe.Preferences(margin_speed_mps=v_ref, use_epistemic=False)
+        _, sums = efe.expected_free_energy(_terms(xy, v, jnp.zeros_like(v), ped, jnp.ones(1), prefs, jnp.ones(1, bool)), prefs)
+        cost[v_ref] = float(sums["collision"][0] + sums["contingency"][0])
+    assert cost[0.0] > 100.0  # half a collision, absorbing: the near pass is dear without the speed margin
+    if speed_mps < 5.0:
+        assert cost[10.0] < 0.05 * cost[0.0]
+    else:
+        assert cost[10.0] == pytest.approx(cost[0.0], rel=1e-6)
+
+
+def test_the_ahead_margin_keeps_the_car_back_from_a_pedestrian_standing_in_its_path_only():
+    """With the speed margin, a pedestrian standing 3 m ahead of the bumper in the car's path is inside a 4 m
+    ahead margin, one 3 m beside the path is not, and one crossing the path 3 m ahead is not either."""
+    prefs = efe.Preferences(margin_speed_mps=10.0, ahead_margin_m=4.0)
+    front_gap = 0.5 * ENV.ego_length_m + 3.0
+    at = lambda y, standing: float(efe.soft_collision_pairs(0.0, 0.0, front_gap, y, prefs, ENV, 0.1, standing))
+    assert at(0.0, 1.0) == pytest.approx((ENV.collision_dist_m + 4.0 - 3.0) / 4.0)
+    assert at(0.0, 0.0) == 0.0  # a walker there: the speed's margin (0.1 m)
+    assert at(0.5 * ENV.ego_width_m + ENV.collision_dist_m, 1.0) == 0.0
+    walk = jnp.stack([jnp.zeros(10), 0.3 * jnp.arange(10)], -1)  # (S_c, 2): 1.5 m/s across at stride 4
+    np.testing.assert_array_equal(np.asarray(efe.standing_blocks(walk[:, 1:] * 0.0, 4, ENV)), 1.0)
+    np.testing.assert_array_equal(np.asarray(efe.standing_blocks(walk[:, 1:], 4, ENV)), 0.0)

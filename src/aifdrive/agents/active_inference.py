@@ -55,6 +55,8 @@ class AIFState(NamedTuple):
     belief: belief_lib.Belief
     plan_mps2: jax.Array  # (T, 2) last plan, warm start of the next
     step: jax.Array  # int
+    still_xy_m: jax.Array  # (2,) where the pedestrian's current standing began (belief.settle)
+    standing_s: jax.Array  # () how long it has been seen standing there
 
 
 def init(key, params: AIFParams) -> AIFState:
@@ -62,6 +64,8 @@ def init(key, params: AIFParams) -> AIFState:
         belief=belief_lib.init(key, params.env, params.belief),
         plan_mps2=jnp.zeros((params.planner.horizon, 2), jnp.float32),
         step=jnp.array(0, jnp.int32),
+        still_xy_m=jnp.zeros(2, jnp.float32),
+        standing_s=jnp.zeros((), jnp.float32),
     )
 
 
@@ -69,7 +73,8 @@ def act(key, state: AIFState, obs, params: AIFParams):
     """Update the belief with ``obs`` (10,), plan, return (action (2,) [m/s^2], state, info)."""
     k_upd, k_inj, k_roll, k_plan = jax.random.split(key, 4)
     env, pp = params.env, params.planner
-    bel = belief_lib.update(k_upd, state.belief, obs, env, params.belief)
+    still_xy, standing_s, bp = belief_lib.settle(state.still_xy_m, state.standing_s, obs, env, params.belief)
+    bel = belief_lib.update(k_upd, state.belief, obs, env, bp)
     ego_xy, ego_v = obs[0:2], obs[2:4]
     # B'_t: the planner's temporary copy with injected maneuvers; the belief itself is untouched
     maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], params.hyp)
@@ -90,7 +95,7 @@ def act(key, state: AIFState, obs, params: AIFParams):
         "maneuver": maneuver,
         **{f"efe_{k}": v for k, v in terms.items()},
     }
-    return res.actions_mps2[0], AIFState(bel, res.actions_mps2, state.step + 1), info
+    return res.actions_mps2[0], AIFState(bel, res.actions_mps2, state.step + 1, still_xy, standing_s), info
 
 
 def make(env: EnvParams | None = None, **overrides) -> Agent:

@@ -21,6 +21,7 @@ Everything is a pure function of explicit pytrees; PRNG keys are passed in. ``do
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -51,6 +52,12 @@ class BeliefParams:
                                    doc="rejection sampling of hidden anchors: candidates per particle")  # fmt: skip
     # -- behaviour (discrete hypotheses)
     hazard_per_s: float = ranged(1.0, 0.0, 100.0, doc="rate at which a standing pedestrian starts to cross")
+    settle_s: float = ranged(0.0, 0.0, 100.0, static=True,
+                             doc="a pedestrian seen standing this long has settled: its onset hazard becomes "
+                                 "settled_hazard_per_s (0: never; the paper's constant hazard)")  # fmt: skip
+    settled_hazard_per_s: float = ranged(0.1, 0.0, 100.0, doc="onset hazard of a settled pedestrian")
+    settle_radius_m: float = ranged(0.3, 0.0, 10.0, open_lo=True,
+                                    doc="detections within this of where it was first seen standing count as standing")  # fmt: skip
     stop_hazard_per_s: float = ranged(0.2, 0.0, 100.0, doc="rate at which a crossing pedestrian stops")
     turn_hazard_per_s: float = ranged(0.2, 0.0, 100.0, doc="rate at which a crossing pedestrian turns back")
     cross_speed_lo_mps: float = ranged(1.0, 0.0, 20.0, doc="crossing speed of a hypothesis ~ U(lo, hi), drawn at onset")
@@ -422,6 +429,22 @@ def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: 
     res = resample(u[-1], u[n:n + n_b], bel, log_own, log_birth, use_birth, o.ped_xy_m, bparams)
     out = jax.tree.map(lambda r, k: jnp.where(resampled, r, k), res, bel)
     return out, CorrectionInfo(jnp.sum(reset), ess, birth_share, resampled)
+
+
+def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefParams):
+    """How long the pedestrian has been seen standing, and the onset hazard that follows (semi-Markov:
+    a pedestrian who has stood in view for ``settle_s`` has settled and resumes at ``settled_hazard_per_s``).
+    Standing = detected within ``settle_radius_m`` of where the current standing began. still_xy_m (2,),
+    standing_s () the previous step's; obs (10,). Returns (still_xy_m, standing_s, BeliefParams with the
+    hazard to use); with ``settle_s`` = 0 the hazard stays ``hazard_per_s``."""
+    meas = obs[7:9]
+    near = (obs[6] > 0.5) & (jnp.linalg.norm(meas - still_xy_m) < bparams.settle_radius_m)
+    standing_s = jnp.where(near, standing_s + env_params.dt_s, 0.0)
+    still_xy_m = jnp.where(near, still_xy_m, meas)
+    if bparams.settle_s <= 0:
+        return still_xy_m, standing_s, bparams
+    hazard = jnp.where(standing_s >= bparams.settle_s, bparams.settled_hazard_per_s, bparams.hazard_per_s)
+    return still_xy_m, standing_s, dataclasses.replace(bparams, hazard_per_s=hazard)
 
 
 def update(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams) -> Belief:

@@ -68,6 +68,12 @@ class Preferences:
     reaction_delay_steps: int = ranged(3, 1, 100, static=True,
                                        doc="the reaction's first action is this many actions after the state in which a hypothesis is seen "
                                            "((d - 1) dt without braking)")
+    margin_speed_mps: float = ranged(0.0, 0.0, 50.0, static=True,
+                                     doc="observation-aware: below this ego speed the soft margin shrinks in proportion to the "
+                                         "speed (the plan's at each step; on the reaction branch, the speed the brake starts from); 0: full margin")
+    ahead_margin_m: float = ranged(1.0, 0.0, 20.0, open_lo=True,
+                                   doc="with margin_speed_mps: the soft margin towards a pedestrian ahead of the footprint "
+                                       "(blending to the speed's margin as the lateral gap grows to collision_dist_m)")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
                                   doc="a pedestrian in view shows a hypothesis once it strays this far "
                                       "from the expected path")
@@ -184,12 +190,33 @@ def soft_collision(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: 
     return soft_collision_pairs(ego_x, ego_y, ped_x, ped_y, prefs, env)
 
 
-def soft_collision_pairs(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: EnvParams):
-    """``soft_collision`` of ego and pedestrian coordinates that broadcast against each other."""
+def soft_collision_pairs(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: EnvParams, margin_m=None,
+                         standing=None):  # fmt: skip
+    """``soft_collision`` of ego and pedestrian coordinates that broadcast against each other.
+
+    ``margin_m`` (broadcasting too) replaces ``prefs.safety_margin_m``; with ``standing`` (broadcasting,
+    in [0, 1]) the margin towards a standing pedestrian ahead of (or behind) the footprint blends to
+    ``prefs.ahead_margin_m``, fully where the lateral gap is 0 and not at all from ``collision_dist_m`` on:
+    room to steer round a pedestrian who stands in the ego's path."""
+    margin = prefs.safety_margin_m if margin_m is None else margin_m
     dx = jnp.maximum(jnp.abs(ped_x_m - ego_x_m) - 0.5 * env.ego_length_m, 0.0)
     dy = jnp.maximum(jnp.abs(ped_y_m - ego_y_m) - 0.5 * env.ego_width_m, 0.0)
     dist = jnp.sqrt(dx * dx + dy * dy)
-    return jnp.clip((env.collision_dist_m + prefs.safety_margin_m - dist) / jnp.maximum(prefs.safety_margin_m, 1e-3), 0.0, 1.0)
+    if standing is not None:
+        ahead = jnp.clip(1.0 - dy / env.collision_dist_m, 0.0, 1.0) * (dx > 0) * standing
+        margin = margin + (prefs.ahead_margin_m - margin) * ahead
+    return jnp.clip((env.collision_dist_m + margin - dist) / jnp.maximum(margin, 1e-3), 0.0, 1.0)
+
+
+def speed_margin(speed_mps, prefs: Preferences):
+    """The soft margin at an ego speed: ``safety_margin_m`` scaled by speed / ``margin_speed_mps`` up to 1
+    (the full margin whenever ``margin_speed_mps`` is 0). Shapes broadcast.
+
+    Why: the margin is the planner's room for what its prediction misses; a car that crawls can stop at
+    once, so a crawl past a pedestrian at 1.5 m is not half a collision, as the full ramp prices it."""
+    if prefs.margin_speed_mps <= 0:
+        return jnp.full(jnp.shape(speed_mps), prefs.safety_margin_m)
+    return prefs.safety_margin_m * jnp.clip(speed_mps / prefs.margin_speed_mps, 0.0, 1.0)
 
 
 def visibility(ego_xy_m, peds: PedFeatures, env: EnvParams):
@@ -295,6 +322,14 @@ def reaction_comfort(ego_v_mps, starts: np.ndarray, prefs: Preferences, env: Env
     return _gauss_nll(decel, 0.0, prefs.accel_lon_std_mps2) * disc * geometric
 
 
+def standing_blocks(coll_y_m, stride: int, env: EnvParams):
+    """1 where a particle's rollout moves across at under 0.5 m/s over a collision block, else 0; the first
+    block takes its successor's value. coll_y_m (S_c, N) -> (S_c, N) float."""
+    moved = jnp.abs(jnp.diff(coll_y_m, axis=0, prepend=coll_y_m[:1]))
+    moved = moved.at[0].set(moved[min(1, coll_y_m.shape[0] - 1)])
+    return (moved < 0.5 * stride * env.dt_s).astype(jnp.float32)
+
+
 def braked_position(x0_m, y0_m, vx0_mps, vy0_mps, n_steps, env: EnvParams):
     """Ego position after ``n_steps`` (>= 0) steps of the strongest brake with no lateral acceleration, from
     (x0, y0) at (vx0, vy0): the world's semi-implicit Euler (``scenario.ego_step``) in closed form. Step i
@@ -327,6 +362,8 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     loses is not charged, as the nominal plan keeps the pragmatic terms). The choice is made per particle,
     knowing which would collide: an optimistic (lower) bound on the contingent risk where particles that
     look alike at the sighting part later. A particle never told apart is scored on the plan (open loop).
+    With ``margin_speed_mps`` the soft margin of both branches shrinks with the ego's speed there (the
+    reaction's: the speed it brakes from), except towards a standing particle ahead (``ahead_margin_m``).
 
     Returns the open-loop P(o_c) (S_c, M) (as ``_collided_by_step``), the contingency (M,): sum_n w_n of
     min(0, cost of reacting - cost of going on) in nats (<= 0: what being able to react saves, comfort
@@ -349,6 +386,13 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     t_react = jnp.full((m, n), horizon, jnp.int32)  # first step of the reaction; T: none
     x0, y0, vx0, vy0, cost_react = zeros, zeros, zeros, zeros, zeros
     p_nom, p_vis = [], {}
+    standing = standing_blocks(peds.coll_y_m, stride, env) if prefs.margin_speed_mps > 0 else None
+
+    def oc_at(x, y, px, py, s, speed_mps):  # soft o_c at collision step s, the margin at the ego's speed
+        if standing is None:
+            return soft_collision_pairs(x, y, px, py, prefs, env)
+        return soft_collision_pairs(x, y, px, py, prefs, env, speed_margin(speed_mps, prefs), standing[s][None])
+
     for s in range(n_s):
         ex, ey = ego[:, s, 0][:, None], ego[:, s, 1][:, None]
         px, py = peds.coll_x_m[s][None], peds.coll_y_m[s][None]
@@ -365,10 +409,10 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
             vx0 = jnp.where(new, ego_v_mps[:, i, 0][:, None], vx0)
             vy0 = jnp.where(new, ego_v_mps[:, i, 1][:, None], vy0)
             cost_react = jnp.where(new, comfort[:, s][:, None], cost_react)
-        oc = soft_collision_pairs(ex, ey, px, py, prefs, env)
+        oc = oc_at(ex, ey, px, py, s, ego_v_mps[:, steps[s], 0][:, None])
         lag = (steps[s] + 1 - t_react).astype(jnp.float32)  # brake steps taken by step k_s
         bx, by = braked_position(x0, y0, vx0, vy0, lag, env)
-        oc_br = jnp.where(lag >= 1, soft_collision_pairs(bx, by, px, py, prefs, env), oc)
+        oc_br = jnp.where(lag >= 1, oc_at(bx, by, px, py, s, vx0), oc)
         cm_nom = oc if s == 0 else jnp.maximum(cm_nom, oc)
         cm_br = oc_br if s == 0 else jnp.maximum(cm_br, oc_br)
         p_nom.append(cm_nom @ w)
