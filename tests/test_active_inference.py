@@ -151,7 +151,7 @@ def test_the_turning_back_run_that_waited_behind_the_truck_corner_passes():
     assert bool(out[False]["timed_out"])
 
 
-# the options measured against waiting behind a pedestrian who stands in the lane (docs/model.md, Known limits)
+# the options measured against waiting behind a pedestrian who stands in the lane (docs/model.md, "Options against waiting")
 STAND_OFF = dict(margin_speed_mps=10.0, ahead_margin_m=4.0, settle_s=1.0, settled_hazard_per_s=0.1)
 
 
