@@ -21,7 +21,6 @@ Everything is a pure function of explicit pytrees; PRNG keys are passed in. ``do
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -436,15 +435,15 @@ def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefPa
     a pedestrian who has stood in view for ``settle_s`` has settled and resumes at ``settled_hazard_per_s``).
     Standing = detected within ``settle_radius_m`` of where the current standing began. still_xy_m (2,),
     standing_s () the previous step's; obs (10,). Returns (still_xy_m, standing_s, BeliefParams with the
-    hazard to use); with ``settle_s`` = 0 the hazard stays ``hazard_per_s``."""
+    hazard to use); with ``settle_s`` = 0 nothing is tracked and the hazard stays ``hazard_per_s``."""
+    if bparams.settle_s <= 0:
+        return still_xy_m, standing_s, bparams
     meas = obs[7:9]
     near = (obs[6] > 0.5) & (jnp.linalg.norm(meas - still_xy_m) < bparams.settle_radius_m)
     standing_s = jnp.where(near, standing_s + env_params.dt_s, 0.0)
     still_xy_m = jnp.where(near, still_xy_m, meas)
-    if bparams.settle_s <= 0:
-        return still_xy_m, standing_s, bparams
     hazard = jnp.where(standing_s >= bparams.settle_s, bparams.settled_hazard_per_s, bparams.hazard_per_s)
-    return still_xy_m, standing_s, dataclasses.replace(bparams, hazard_per_s=hazard)
+    return still_xy_m, standing_s, bparams.replace(hazard_per_s=hazard)
 
 
 def update(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams) -> Belief:
