@@ -93,6 +93,28 @@ def test_surge_darts_out_from_hiding_speeds_up_a_walker_and_freezes_one_seen_sta
     assert float(hypotheses.surge_speed(vy, seen, literal)[1]) == 8.0
 
 
+def test_a_settled_pedestrian_in_view_does_not_walk_back_now_unless_settled_reverse():
+    """Reverse of standing particles: in view and settled it freezes; hidden, or not settled yet, it walks back
+    towards the kerb at reverse_speed_mps (the turning-back pedestrian pauses only an instant)."""
+    n = 3
+    mean = jnp.array([[12.0, 0.5, 0.0, 0.0]] * n)
+    bel = belief_lib.Belief(jnp.full(n, -jnp.log(n)), jnp.ones(n), mean, jnp.broadcast_to(jnp.eye(4), (n, 4, 4)),
+                            mean, jnp.zeros(n, bool), jnp.full(n, 1.5))  # fmt: skip
+    man = jnp.full(n, hypotheses.REVERSE, jnp.int32)
+    seen = jnp.array([True, True, False])
+    bp, env = belief_lib.BeliefParams(), make_params("sudden_stop")
+
+    def moved_y(settled, hp):
+        xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 10, hp, bp, env, seen, settled)
+        return np.asarray(xy[:, -1, 1] - mean[:, 1])
+
+    hp = hypotheses.HypothesisParams()
+    settled, fresh = moved_y(jnp.array(True), hp), moved_y(jnp.array(False), hp)
+    assert abs(settled[0]) < 1e-6 and settled[2] < -0.5  # in view: frozen; hidden: walks back
+    assert np.all(fresh < -0.5)
+    assert np.all(moved_y(jnp.array(True), hypotheses.HypothesisParams(settled_reverse=True)) < -0.5)
+
+
 def test_unknown_or_bad_agent_parameters_are_refused():
     with pytest.raises(ValueError, match="unknown agent parameter"):
         active_inference.make(ENV, rho=0.3)
@@ -151,17 +173,17 @@ def test_the_turning_back_run_that_waited_behind_the_truck_corner_passes():
     assert bool(out[False]["timed_out"])
 
 
-# the options measured against waiting behind a pedestrian who stands in the lane (docs/model.md, "Options against waiting")
-STAND_OFF = dict(margin_speed_mps=10.0, ahead_margin_m=4.0, settle_s=1.0, settled_hazard_per_s=0.1)
+# the rules against waiting behind a pedestrian who stands in the lane, off (docs/model.md, "Against waiting")
+NO_STAND_OFF = dict(margin_speed_mps=0.0, settle_s=0.0)
 
 
-def test_with_the_stand_off_options_a_pedestrian_halted_in_the_lane_is_passed():
+def test_a_pedestrian_halted_in_the_lane_is_passed_and_without_the_stand_off_rules_is_not():
     """Sudden-stop episode 12 of ``evaluate --seed 0``: the pedestrian halts 1.4 m into the ego lane (y = -0.31)
-    for good. As shipped the agent stops 2 m short of it and waits out the run; with the speed margin, the
-    ahead margin and the settle rule it holds back and steers round it."""
+    for good. With the speed margin, the ahead margin and the settle rule (the defaults) the agent holds back
+    and steers round it; without them it stops 2 m short of it and waits out the run."""
     env = make_params("sudden_stop")
     key = jax.random.PRNGKey(spec.episode_seed(0, "sudden_stop", 12))
     out = {name: jax.jit(lambda k, kw=kw: rollout.outcome(k, active_inference.make(make_params("random"), **kw), env))(key)
-           for name, kw in (("options", STAND_OFF), ("shipped", {}))}  # fmt: skip
-    assert bool(out["options"]["passed"]) and not bool(out["options"]["collided"])
-    assert bool(out["shipped"]["timed_out"])
+           for name, kw in (("default", {}), ("off", NO_STAND_OFF))}  # fmt: skip
+    assert bool(out["default"]["passed"]) and not bool(out["default"]["collided"])
+    assert bool(out["off"]["timed_out"])

@@ -470,5 +470,5 @@ def test_a_pedestrian_seen_standing_settles_after_settle_s_and_a_step_away_reset
     assert float(t_moved) == 0.0 and float(p.hazard_per_s) == 1.0
     _, t_hidden, _ = bl.settle(still, t, obs_at(0.0, 0.0, seen=0.0), env, bp)
     assert float(t_hidden) == 0.0
-    off = bl.BeliefParams()
+    off = bl.BeliefParams(settle_s=0.0)
     assert bl.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # settle_s = 0: the constant hazard

@@ -95,8 +95,9 @@ def test_each_switch_turns_its_term_off(term):
         ped = jnp.broadcast_to(jnp.array([10.5, 0.0]), (2, 10, 2))
     w = jnp.array([0.5, 0.5])
     hidden_now = jnp.array([False, False])  # so that a later sighting tells them apart
-    on = _terms(xy, v, a, ped, w, efe.Preferences(), hidden_now)
-    off = _terms(xy, v, a, ped, w, efe.Preferences(**{efe.SWITCHES[term]: False}), hidden_now)
+    full_margin = dict(margin_speed_mps=0.0)  # the slow candidate meets the soft zone of the full margin
+    on = _terms(xy, v, a, ped, w, efe.Preferences(**full_margin), hidden_now)
+    off = _terms(xy, v, a, ped, w, efe.Preferences(**full_margin, **{efe.SWITCHES[term]: False}), hidden_now)
     assert float(jnp.abs(on[term]).sum()) > 0 and float(jnp.abs(off[term]).sum()) == 0
     for other in set(efe.TERMS) - {term}:
         np.testing.assert_array_equal(np.asarray(on[other]), np.asarray(off[other]))
@@ -215,10 +216,11 @@ def test_plan_step_brakes_for_a_pedestrian_ahead_and_explains_the_plan(plan_step
 
 
 def test_observation_aware_off_is_the_open_loop_planner_bit_for_bit():
-    """observation_aware=False is the paper's open-loop algorithm: the actions of the planner before the
-    observation-aware term existed (tests/data/open_loop_actions.npz, 40 steps of a sudden-stop episode)."""
+    """observation_aware=False with the settle rule off is the paper's open-loop algorithm: the actions of the
+    planner before the observation-aware term existed (tests/data/open_loop_actions.npz, 40 steps of a
+    sudden-stop episode)."""
     ref = np.load(Path(__file__).parent / "data" / "open_loop_actions.npz")
-    agent = active_inference.make(make_params("random"), observation_aware=False)
+    agent = active_inference.make(make_params("random"), observation_aware=False, settle_s=0.0)
     act = jax.jit(agent.act)
     key = jax.random.PRNGKey(7)
     st = agent.init(key, agent.params)
@@ -272,7 +274,7 @@ def test_the_reaction_brakes_exactly_as_the_world_does():
 
 
 def test_the_speed_margin_is_full_when_off_and_shrinks_with_the_speed_below_its_speed():
-    off, on = efe.Preferences(), efe.Preferences(margin_speed_mps=10.0)
+    off, on = efe.Preferences(margin_speed_mps=0.0), efe.Preferences(margin_speed_mps=10.0)
     speeds = jnp.array([0.0, 2.5, 5.0, 10.0, 14.0])
     np.testing.assert_array_equal(np.asarray(efe.speed_margin(speeds, off)), np.full(5, off.safety_margin_m))
     np.testing.assert_allclose(np.asarray(efe.speed_margin(speeds, on)), [0.0, 0.25, 0.5, 1.0, 1.0], atol=1e-7)
@@ -310,5 +312,5 @@ def test_the_ahead_margin_keeps_the_car_back_from_a_pedestrian_standing_in_its_p
     assert at(0.0, 0.0) == 0.0  # a walker there: the speed's margin (0.1 m)
     assert at(0.5 * ENV.ego_width_m + ENV.collision_dist_m, 1.0) == 0.0
     walk = jnp.stack([jnp.zeros(10), 0.3 * jnp.arange(10)], -1)  # (S_c, 2): 1.5 m/s across at stride 4
-    np.testing.assert_array_equal(np.asarray(efe.standing_blocks(walk[:, 1:] * 0.0, 4, ENV)), 1.0)
-    np.testing.assert_array_equal(np.asarray(efe.standing_blocks(walk[:, 1:], 4, ENV)), 0.0)
+    np.testing.assert_array_equal(np.asarray(efe.standing_blocks(walk[:, 1:] * 0.0, 4, 0.5, ENV)), 1.0)
+    np.testing.assert_array_equal(np.asarray(efe.standing_blocks(walk[:, 1:], 4, 0.5, ENV)), 0.0)

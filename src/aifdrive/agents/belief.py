@@ -51,7 +51,7 @@ class BeliefParams:
                                    doc="rejection sampling of hidden anchors: candidates per particle")  # fmt: skip
     # -- behaviour (discrete hypotheses)
     hazard_per_s: float = ranged(1.0, 0.0, 100.0, doc="rate at which a standing pedestrian starts to cross")
-    settle_s: float = ranged(0.0, 0.0, 100.0, static=True,
+    settle_s: float = ranged(1.0, 0.0, 100.0, static=True,
                              doc="a pedestrian seen standing this long has settled: its onset hazard becomes "
                                  "settled_hazard_per_s (0: never; the paper's constant hazard)")  # fmt: skip
     settled_hazard_per_s: float = ranged(0.1, 0.0, 100.0, doc="onset hazard of a settled pedestrian")

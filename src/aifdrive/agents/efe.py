@@ -68,12 +68,15 @@ class Preferences:
     reaction_delay_steps: int = ranged(3, 1, 100, static=True,
                                        doc="the reaction's first action is this many actions after the state in which a hypothesis is seen "
                                            "((d - 1) dt without braking)")
-    margin_speed_mps: float = ranged(0.0, 0.0, 50.0, static=True,
+    margin_speed_mps: float = ranged(10.0, 0.0, 50.0, static=True,
                                      doc="observation-aware: below this ego speed the soft margin shrinks in proportion to the "
                                          "speed (the plan's at each step; on the reaction branch, the speed the brake starts from); 0: full margin")
-    ahead_margin_m: float = ranged(1.0, 0.0, 20.0, open_lo=True,
+    ahead_margin_m: float = ranged(4.0, 0.0, 20.0, open_lo=True,
                                    doc="with margin_speed_mps: the soft margin towards a pedestrian ahead of the footprint "
                                        "(blending to the speed's margin as the lateral gap grows to collision_dist_m)")
+    standing_speed_mps: float = ranged(0.5, 0.0, 20.0,
+                                       doc="with margin_speed_mps: a particle whose rollout moves across slower than this over a "
+                                           "collision block stands (the ahead margin applies to it); as HypothesisParams.moving_speed_mps")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
                                   doc="a pedestrian in view shows a hypothesis once it strays this far "
                                       "from the expected path")
@@ -322,12 +325,12 @@ def reaction_comfort(ego_v_mps, starts: np.ndarray, prefs: Preferences, env: Env
     return _gauss_nll(decel, 0.0, prefs.accel_lon_std_mps2) * disc * geometric
 
 
-def standing_blocks(coll_y_m, stride: int, env: EnvParams):
-    """1 where a particle's rollout moves across at under 0.5 m/s over a collision block, else 0; the first
-    block takes its successor's value. coll_y_m (S_c, N) -> (S_c, N) float."""
+def standing_blocks(coll_y_m, stride: int, speed_mps, env: EnvParams):
+    """1 where a particle's rollout moves across at under ``speed_mps`` over a collision block, else 0; the
+    first block takes its successor's value. coll_y_m (S_c, N) -> (S_c, N) float."""
     moved = jnp.abs(jnp.diff(coll_y_m, axis=0, prepend=coll_y_m[:1]))
     moved = moved.at[0].set(moved[min(1, coll_y_m.shape[0] - 1)])
-    return (moved < 0.5 * stride * env.dt_s).astype(jnp.float32)
+    return (moved < speed_mps * stride * env.dt_s).astype(jnp.float32)
 
 
 def braked_position(x0_m, y0_m, vx0_mps, vy0_mps, n_steps, env: EnvParams):
@@ -386,7 +389,7 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     t_react = jnp.full((m, n), horizon, jnp.int32)  # first step of the reaction; T: none
     x0, y0, vx0, vy0, cost_react = zeros, zeros, zeros, zeros, zeros
     p_nom, p_vis = [], {}
-    standing = standing_blocks(peds.coll_y_m, stride, env) if prefs.margin_speed_mps > 0 else None
+    standing = standing_blocks(peds.coll_y_m, stride, prefs.standing_speed_mps, env) if prefs.margin_speed_mps > 0 else None
 
     def oc_at(x, y, px, py, s, speed_mps):  # soft o_c at collision step s, the margin at the ego's speed
         if standing is None:

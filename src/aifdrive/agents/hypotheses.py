@@ -42,6 +42,9 @@ class HypothesisParams:
     moving_speed_mps: float = ranged(0.5, 0.0, 20.0, doc="a particle faster than this (laterally) is moving: it surges along its motion")
     seen_standing_surge: bool = ranged(False, static=True,
                                        doc="True: a standing particle the ego sees now may also dart out now (else it freezes)")
+    settled_reverse: bool = ranged(False, static=True,
+                                   doc="True: a settled pedestrian (belief.settle) in view may still walk back now (else its "
+                                       "standing particles in view freeze instead)")
     use_hypothesis_injection: bool = ranged(True, static=True)
 
     def __post_init__(self):
@@ -78,9 +81,11 @@ def surge_speed(vy_mps, seen_now, hp: HypothesisParams):
 
 
 def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon: int, hp: HypothesisParams,
-                      bparams, env: EnvParams, seen_now):  # fmt: skip
+                      bparams, env: EnvParams, seen_now, settled=False):  # fmt: skip
     """Mean trajectories of every planning particle. Returns positions (N, T, 2) at steps 1..T.
-    ``seen_now`` (N,) bool: the particle's position is in the ego's view now.
+    ``seen_now`` (N,) bool: the particle's position is in the ego's view now; ``settled`` () bool: the
+    pedestrian has settled (``belief.settle``), so the Reverse of a standing particle in view freezes unless
+    ``settled_reverse``.
 
     Normal particles keep their filtered lateral velocity; a standing one starts crossing after an
     Exp(rollout_hazard) waiting time (one draw per planning step); injected ones switch to their
@@ -91,6 +96,8 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     vy_now = belief.mean[:, 3]
     surge = surge_speed(vy_now, seen_now, hp)
     rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
+    if not hp.settled_reverse:
+        rev_speed = jnp.where(settled & seen_now & (jnp.abs(vy_now) <= hp.moving_speed_mps), 0.0, rev_speed)
 
     def body(mean, k):
         t_s = (k + 1) * env.dt_s
