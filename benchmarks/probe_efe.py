@@ -9,7 +9,8 @@ Freeze, each split into seen and hidden now; each class's "collision + contingen
 with only that class's weight.
 
     python benchmarks/probe_efe.py turning_back 7 8.0
-    python benchmarks/probe_efe.py sudden_stop 2 10.0 -- margin_speed_mps=10 ahead_margin_m=4 settle_s=1
+    python benchmarks/probe_efe.py sudden_stop 2 10.0
+    python benchmarks/probe_efe.py sudden_stop 2 10.0 -- margin_speed_mps=0 settle_s=0  # without the rules
 """
 
 from __future__ import annotations
@@ -73,12 +74,14 @@ def main(argv: list[str]) -> None:
     _, after, _ = act(k_act, a_state, obs)
     # the agent's step, repeated piece by piece (active_inference.act)
     k_upd, k_inj, k_roll, _ = jax.random.split(k_act, 4)
-    _, _, bp = belief_lib.settle(a_state.still_xy_m, a_state.standing_s, obs, p.env, p.belief)
+    _, standing_s, bp = belief_lib.settle(a_state.still_xy_m, a_state.standing_s, obs, p.env, p.belief)
     bel = belief_lib.update(k_upd, a_state.belief, obs, p.env, bp)
     ego_xy, ego_v = obs[0:2], obs[2:4]
     maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], p.hyp)
     seen = scenario.visible(ego_xy, bel.mean[:, :2], p.env)
-    ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, p.planner.horizon, p.hyp, p.belief, p.env, seen)
+    settled = belief_lib.settled(standing_s, p.belief)
+    ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, p.planner.horizon, p.hyp, p.belief, p.env,
+                                          seen, settled)  # fmt: skip
     w = np.asarray(jnp.exp(bel.log_w) * bel.z)
     man, seen_np = np.asarray(maneuver), np.asarray(seen)
     walking = np.abs(np.asarray(bel.mean[:, 3])) > 0.3

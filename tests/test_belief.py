@@ -472,3 +472,4 @@ def test_a_pedestrian_seen_standing_settles_after_settle_s_and_a_step_away_reset
     assert float(t_hidden) == 0.0
     off = bl.BeliefParams(settle_s=0.0)
     assert bl.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # settle_s = 0: the constant hazard
+    assert bool(bl.settled(t, bp)) and not bool(bl.settled(t_moved, bp)) and not bool(bl.settled(t, off))

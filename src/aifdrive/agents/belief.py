@@ -442,8 +442,13 @@ def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefPa
     near = (obs[6] > 0.5) & (jnp.linalg.norm(meas - still_xy_m) < bparams.settle_radius_m)
     standing_s = jnp.where(near, standing_s + env_params.dt_s, 0.0)
     still_xy_m = jnp.where(near, still_xy_m, meas)
-    hazard = jnp.where(standing_s >= bparams.settle_s, bparams.settled_hazard_per_s, bparams.hazard_per_s)
+    hazard = jnp.where(settled(standing_s, bparams), bparams.settled_hazard_per_s, bparams.hazard_per_s)
     return still_xy_m, standing_s, bparams.replace(hazard_per_s=hazard)
+
+
+def settled(standing_s, bparams: BeliefParams):
+    """The pedestrian has settled (``settle``): seen standing for ``settle_s`` (never with ``settle_s`` = 0)."""
+    return (bparams.settle_s > 0) & (standing_s >= bparams.settle_s)
 
 
 def update(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams) -> Belief:

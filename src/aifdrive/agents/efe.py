@@ -64,7 +64,7 @@ class Preferences:
     use_epistemic: bool = ranged(True, static=True)
     observation_aware: bool = ranged(True, static=True,
                                      doc="score each hypothesis's risk on the ego's reaction once it sees it "
-                                         "(contingency EFE); False: the paper's open loop")
+                                         "(contingency EFE); False, with settle_s = 0: the paper's open loop")
     reaction_delay_steps: int = ranged(3, 1, 100, static=True,
                                        doc="the reaction's first action is this many actions after the state in which a hypothesis is seen "
                                            "((d - 1) dt without braking)")
@@ -75,8 +75,9 @@ class Preferences:
                                    doc="with margin_speed_mps: the soft margin towards a pedestrian ahead of the footprint "
                                        "(blending to the speed's margin as the lateral gap grows to collision_dist_m)")
     standing_speed_mps: float = ranged(0.5, 0.0, 20.0,
-                                       doc="with margin_speed_mps: a particle whose rollout moves across slower than this over a "
-                                           "collision block stands (the ahead margin applies to it); as HypothesisParams.moving_speed_mps")
+                                       doc="with margin_speed_mps: a particle whose rollout moves across slower than this "
+                                           "over a collision block stands (the ahead margin applies to it); "
+                                           "as HypothesisParams.moving_speed_mps")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
                                   doc="a pedestrian in view shows a hypothesis once it strays this far "
                                       "from the expected path")
@@ -389,7 +390,9 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     t_react = jnp.full((m, n), horizon, jnp.int32)  # first step of the reaction; T: none
     x0, y0, vx0, vy0, cost_react = zeros, zeros, zeros, zeros, zeros
     p_nom, p_vis = [], {}
-    standing = standing_blocks(peds.coll_y_m, stride, prefs.standing_speed_mps, env) if prefs.margin_speed_mps > 0 else None
+    standing = None
+    if prefs.margin_speed_mps > 0:
+        standing = standing_blocks(peds.coll_y_m, stride, prefs.standing_speed_mps, env)
 
     def oc_at(x, y, px, py, s, speed_mps):  # soft o_c at collision step s, the margin at the ego's speed
         if standing is None:

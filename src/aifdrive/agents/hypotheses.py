@@ -43,8 +43,8 @@ class HypothesisParams:
     seen_standing_surge: bool = ranged(False, static=True,
                                        doc="True: a standing particle the ego sees now may also dart out now (else it freezes)")
     settled_reverse: bool = ranged(False, static=True,
-                                   doc="True: a settled pedestrian (belief.settle) in view may still walk back now (else its "
-                                       "standing particles in view freeze instead)")
+                                   doc="True: a settled pedestrian (belief.settle) in view may still walk back now "
+                                       "(else the Reverse of its standing particles in view freezes)")
     use_hypothesis_injection: bool = ranged(True, static=True)
 
     def __post_init__(self):
