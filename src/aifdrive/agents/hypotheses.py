@@ -68,6 +68,11 @@ def inject(key, n: int, hp: HypothesisParams):
     return maneuver.astype(jnp.int32), onset_s
 
 
+def standing_in_view(vy_mps, seen_now, hp: HypothesisParams):
+    """(N,) bool: the particle is in the ego's view now and not moving (|v_y| <= ``moving_speed_mps``)."""
+    return seen_now & (jnp.abs(vy_mps) <= hp.moving_speed_mps)
+
+
 def surge_speed(vy_mps, seen_now, hp: HypothesisParams):
     """Lateral speed of a Surge, (N,). A moving particle speeds up along its motion (a deceptive walker
     breaking into a run); a standing one out of view darts out across the road (the occluded pedestrian).
@@ -76,7 +81,7 @@ def surge_speed(vy_mps, seen_now, hp: HypothesisParams):
     any pedestrian that stands at the kerb or in the road."""
     moving = jnp.abs(vy_mps) > hp.moving_speed_mps
     dart = jnp.where(moving, jnp.sign(vy_mps), 1.0) * hp.surge_speed_mps
-    frozen = seen_now & ~moving & (not hp.seen_standing_surge)
+    frozen = standing_in_view(vy_mps, seen_now, hp) & (not hp.seen_standing_surge)
     return jnp.where(frozen, 0.0, dart)
 
 
@@ -97,7 +102,7 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     surge = surge_speed(vy_now, seen_now, hp)
     rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
     if not hp.settled_reverse:
-        rev_speed = jnp.where(settled & seen_now & (jnp.abs(vy_now) <= hp.moving_speed_mps), 0.0, rev_speed)
+        rev_speed = jnp.where(settled & standing_in_view(vy_now, seen_now, hp), 0.0, rev_speed)
 
     def body(mean, k):
         t_s = (k + 1) * env.dt_s
