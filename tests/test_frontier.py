@@ -1,5 +1,5 @@
 """``aifdrive frontier``: the Pareto front and the dominance statement on hand-made points, and a tiny
-sweep end to end (reactive at two safety margins, the shipped PPO-LSTM, two modes, one episode
+sweep end to end (reactive at two safety margins, the three committed PPO-LSTM policies, two modes, one episode
 each): a normal evaluate run folder per point, tables whose numbers are the run folders', a figure, a
 resume that runs nothing."""
 
@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from aifdrive.evaluation import frontier as fr
+from aifdrive.agents.ppo_lstm import DEFAULT_CHECKPOINT_DIR
 from aifdrive.evaluation import store
 from aifdrive.viz import frontier as fr_fig
 
@@ -52,8 +53,9 @@ def test_the_active_inference_grid_holds_the_papers_seven_points():
     paper = {(r, 0.8) for r in (0.0, 0.1, 0.3, 0.8)} | {(0.3, b) for b in (0.0, 0.2, 0.4, 0.8)}
     assert len(pts) >= 9 and paper <= got and len(got) == len(pts)
     assert len(fr.default_grid("rule_based")) >= 5 and len(fr.default_grid("reactive")) >= 3
-    (ppo,) = fr.default_grid("ppo_lstm")
-    assert ppo.label == "collision_penalty=10"  # the shipped policy: the legacy reward's penalty
+    ppo = fr.default_grid("ppo_lstm")  # the shipped policy first, then the committed knob policies
+    assert [p.label for p in ppo] == ["collision_log_prob=-100", "collision_log_prob=-10", "collision_log_prob=-30"]
+    assert ppo[0].overrides["checkpoint_dir"] == str(DEFAULT_CHECKPOINT_DIR.resolve())
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +75,8 @@ def test_every_point_is_an_evaluate_run_and_the_tables_come_from_them(sweep):
     assert (out / "manifest.json").is_file()
     doc = json.loads((out / "frontier.json").read_text())
     assert [p["run_dir"] for p in doc["points"]] == [
-        "reactive/safety_margin_m=0.5", "reactive/safety_margin_m=2", "ppo_lstm/collision_penalty=10"]
+        "reactive/safety_margin_m=0.5", "reactive/safety_margin_m=2", "ppo_lstm/collision_log_prob=-100",
+        "ppo_lstm/collision_log_prob=-10", "ppo_lstm/collision_log_prob=-30"]
     cap_s = doc["time_limit_s"]
     md = (out / "frontier.md").read_text()
     for p in doc["points"]:

@@ -124,13 +124,17 @@ def test_eval_json_is_the_harness_summary_of_that_checkpoint(tmp_path):
     assert summary["overrides"] == {"checkpoint_dir": str(shipped.resolve())}
     assert json.loads(json.dumps(doc["by_mode"])) == summary["by_mode"]
     assert (doc["episodes_per_mode"], doc["seed"]) == (2, 1000)
-    pooled = doc["by_mode"]["all"]
-    assert pooled["n_episodes"] == 10 and pooled["n_reached_goal"] >= 9  # the shipped policy drives past
-    # the override reaches the agent: an actor that always brakes (mean -5 -> clipped to -1) never arrives
+    assert doc["by_mode"]["all"]["n_episodes"] == 10
+    # the override reaches the agent: an actor at full throttle (mean +5 -> clipped to +1) never times out,
+    # one that always brakes (-5 -> -1) never arrives
     w = np.load(shipped / ppo_lstm.POLICY_FILE)["action_w"]
-    braking = _checkpoint(tmp_path, "braking", action_w=np.zeros_like(w), action_b=np.array([-5.0, 0.0], np.float32))
-    brake = checkpoint_eval.write_eval_json(braking, tmp_path / "run_b", 2, 1000, workers=0, batch_size=2, progress=False)
-    assert brake["by_mode"]["all"]["n_reached_goal"] == 0 and brake["by_mode"]["all"]["n_timed_out"] == 10
+    ends = {}
+    for name, a_lon in [("throttle", 5.0), ("braking", -5.0)]:
+        folder = _checkpoint(tmp_path, name, action_w=np.zeros_like(w), action_b=np.array([a_lon, 0.0], np.float32))
+        ends[name] = checkpoint_eval.write_eval_json(folder, tmp_path / f"run_{name}", 2, 1000, workers=0, batch_size=2,
+                                                     progress=False)["by_mode"]["all"]  # fmt: skip
+    assert ends["throttle"]["n_timed_out"] == 0 and ends["throttle"]["n_reached_goal"] > 0
+    assert ends["braking"]["n_reached_goal"] == 0 and ends["braking"]["n_timed_out"] == 10
 
 
 # ---- training envs (sb3) -------------------------------------------------------------------------

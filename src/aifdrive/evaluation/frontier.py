@@ -53,8 +53,19 @@ class Point(NamedTuple):
     overrides: dict  # the agent overrides (evaluate's --set)
 
 
+# PPO-LSTM's points: the shipped policy and the committed policies trained on the same reward at other
+# collision_log_prob (``aifdrive train-ppo --collision-log-prob``), one folder each.
+PPO_KNOBS_DIR = DEFAULT_CHECKPOINT_DIR.parent / "ppo_lstm_knobs"
+
+
+def shipped_ppo_checkpoints() -> tuple[Path, ...]:
+    """The shipped policy's folder, then the committed knob policies' folders (sorted by name)."""
+    return (DEFAULT_CHECKPOINT_DIR, *sorted(d for d in PPO_KNOBS_DIR.iterdir() if d.is_dir()))
+
+
 def default_grid(agent: str, ppo_checkpoints: Sequence[str | Path] = ()) -> list[Point]:
-    """The points of one agent (``ppo_checkpoints``: PPO-LSTM's policies, default the shipped one)."""
+    """The points of one agent (``ppo_checkpoints``: PPO-LSTM's policies, default
+    ``shipped_ppo_checkpoints``)."""
     if agent == "active_inference":
         cfgs = ablation_configs()  # the ablation's rows, minus the reset-off one: not a risk knob
         cfgs = {k: v for k, v in cfgs.items() if v.get("use_conditional_reset", True)}
@@ -65,7 +76,7 @@ def default_grid(agent: str, ppo_checkpoints: Sequence[str | Path] = ()) -> list
     if agent == "reactive":
         return [Point(agent, f"safety_margin_m={v:g}", {"safety_margin_m": v}, {"safety_margin_m": v}) for v in SAFETY_MARGINS_M]
     if agent == "ppo_lstm":
-        return ppo_points(ppo_checkpoints or (DEFAULT_CHECKPOINT_DIR,))
+        return ppo_points(ppo_checkpoints or shipped_ppo_checkpoints())
     raise ValueError(f"unknown agent {agent!r} in --agents; agents are {', '.join(AGENTS)}")
 
 
