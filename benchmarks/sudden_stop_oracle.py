@@ -1,0 +1,97 @@
+"""Where our agent times out in sudden stop, does any pass exist from where the car stands?
+
+For every timed-out episode of ``aifdrive evaluate --seed 0``'s first N sudden-stop episodes (agent
+parameters after ``--``), the car's final state is taken and a family of open-loop manoeuvres is driven
+through the world's own kinematics (``scenario.ego_step``): a constant longitudinal acceleration of 0.5-3
+m/s^2, the full lateral acceleration to one side for k steps, then the lateral speed taken out. The
+pedestrian stands where the episode left it. A manoeuvre passes when the car gets 5 m beyond the pedestrian
+with its footprint farther than ``collision_dist_m`` throughout; the closest approach of the first one found
+is printed. A run that timed out beyond the pedestrian is reported as not blocked. ``--ego-y Y`` moves the car to lateral position Y first: would it pass had it stopped there?
+The car cannot reverse (speed in [0, max]), so "None" means no pass at all for this car.
+
+    python benchmarks/sudden_stop_oracle.py 20
+    python benchmarks/sudden_stop_oracle.py 20 --ego-y -0.75   # stopped at the right edge instead
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+
+from aifdrive.evaluation.bench import pin_to_one_core
+
+pin_to_one_core()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from aifdrive.agents import active_inference  # noqa: E402
+from aifdrive.evaluation import rollout  # noqa: E402
+from aifdrive.evaluation.spec import episode_seed, parse_set  # noqa: E402
+from aifdrive.world import scenario  # noqa: E402
+from aifdrive.world.params import make_params  # noqa: E402
+
+MODE = "sudden_stop"
+A_LON_MPS2 = (0.5, 1.0, 2.0, 3.0)
+LAT_STEPS = (5, 10, 15, 20, 30, 60)
+MAX_STEPS = 80
+
+
+def footprint_dist_m(ego_xy_m, ped_xy_m, env) -> float:
+    dx = max(abs(ped_xy_m[0] - ego_xy_m[0]) - 0.5 * env.ego_length_m, 0.0)
+    dy = max(abs(ped_xy_m[1] - ego_xy_m[1]) - 0.5 * env.ego_width_m, 0.0)
+    return float(np.hypot(dx, dy))
+
+
+def first_pass(xy_m, v_mps, ped_xy_m, env, step):
+    """(a_lon, side, k, closest footprint distance [m]) of the first manoeuvre that passes, or None."""
+    a_lat_max = env.ego_accel_lat_max_mps2
+    for a_lon, side, k_lat in itertools.product(A_LON_MPS2, (-1.0, 1.0), LAT_STEPS):
+        p, v, closest = jnp.asarray(xy_m), jnp.asarray(v_mps), np.inf
+        for t in range(MAX_STEPS):
+            vy = float(v[1])
+            a_lat = side * a_lat_max if t < k_lat else -np.sign(vy) * min(abs(vy) / env.dt_s, a_lat_max)
+            p, v = step(p, v, jnp.array([a_lon, a_lat], jnp.float32))
+            closest = min(closest, footprint_dist_m(np.asarray(p), ped_xy_m, env))
+            if closest <= env.collision_dist_m:
+                break
+            if float(p[0]) > ped_xy_m[0] + 5.0:
+                return a_lon, side, k_lat, round(closest, 2)
+    return None
+
+
+def main(argv: list[str]) -> None:
+    n_episodes, rest = int(argv[0]), argv[1:]
+    ego_y = None
+    if "--ego-y" in rest:
+        i = rest.index("--ego-y")
+        ego_y, rest = float(rest[i + 1]), rest[:i] + rest[i + 2 :]
+    agent_kw = parse_set(rest[rest.index("--") + 1 :] if "--" in rest else [])
+    agent = active_inference.make(make_params("random"), **agent_kw)
+    env = make_params(MODE)
+    run = jax.jit(lambda k: rollout.episode(k, agent, env, keep_info=False))
+    step = jax.jit(lambda xy, v, a: scenario.ego_step(xy, v, a, env)[:2])
+    n_to = n_pass = 0
+    for i in range(n_episodes):
+        ep = jax.tree.map(np.asarray, run(jax.random.PRNGKey(episode_seed(0, MODE, i))))
+        last, s = np.where(ep.alive)[0][-1], ep.state
+        if s.reached_goal[last] or s.collided[last]:
+            continue
+        xy, v = s.ego_xy_m[last].copy(), s.ego_v_mps[last]
+        if ego_y is not None:
+            xy[1] = ego_y
+        ped = (float(s.ped.x_m[last]), float(s.ped.y_m[last]))
+        gap = ped[0] - xy[0] - 0.5 * env.ego_length_m
+        if gap < 0:  # already beyond the pedestrian: it timed out on the way to the goal, not blocked
+            print(f"episode {i:3d}: car at x = {xy[0]:.2f} m, past the pedestrian: not blocked", flush=True)
+            continue
+        found = first_pass(xy, v, ped, env, step)
+        n_to, n_pass = n_to + 1, n_pass + (found is not None)
+        print(f"episode {i:3d}: car ({xy[0]:.2f}, {xy[1]:.2f}) m, pedestrian ({ped[0]:.2f}, {ped[1]:.2f}) m, "
+              f"bumper gap {gap:.2f} m, pass {found}", flush=True)  # fmt: skip
+    print(f"{n_pass} of {n_to} runs that timed out behind the pedestrian have a pass")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
