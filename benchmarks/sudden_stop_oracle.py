@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 from aifdrive.agents import active_inference  # noqa: E402
 from aifdrive.evaluation import rollout  # noqa: E402
 from aifdrive.evaluation.spec import episode_seed, parse_set  # noqa: E402
-from aifdrive.world import scenario  # noqa: E402
+from aifdrive.world import geometry, scenario  # noqa: E402
 from aifdrive.world.params import make_params  # noqa: E402
 
 MODE = "sudden_stop"
@@ -38,22 +38,18 @@ LAT_STEPS = (5, 10, 15, 20, 30, 60)
 MAX_STEPS = 80
 
 
-def footprint_dist_m(ego_xy_m, ped_xy_m, env) -> float:
-    dx = max(abs(ped_xy_m[0] - ego_xy_m[0]) - 0.5 * env.ego_length_m, 0.0)
-    dy = max(abs(ped_xy_m[1] - ego_xy_m[1]) - 0.5 * env.ego_width_m, 0.0)
-    return float(np.hypot(dx, dy))
-
-
 def first_pass(xy_m, v_mps, ped_xy_m, env, step):
-    """(a_lon, side, k, closest footprint distance [m]) of the first manoeuvre that passes, or None."""
+    """(a_lon, side, k, closest footprint distance [m]) of the first manoeuvre that passes, or None.
+    ``step(xy, v, action, ped_xy)`` -> (xy, v, footprint distance to ped_xy)."""
     a_lat_max = env.ego_accel_lat_max_mps2
+    ped = jnp.asarray(ped_xy_m, jnp.float32)
     for a_lon, side, k_lat in itertools.product(A_LON_MPS2, (-1.0, 1.0), LAT_STEPS):
         p, v, closest = jnp.asarray(xy_m), jnp.asarray(v_mps), np.inf
         for t in range(MAX_STEPS):
             vy = float(v[1])
             a_lat = side * a_lat_max if t < k_lat else -np.sign(vy) * min(abs(vy) / env.dt_s, a_lat_max)
-            p, v = step(p, v, jnp.array([a_lon, a_lat], jnp.float32))
-            closest = min(closest, footprint_dist_m(np.asarray(p), ped_xy_m, env))
+            p, v, dist_m = step(p, v, jnp.array([a_lon, a_lat], jnp.float32), ped)
+            closest = min(closest, float(dist_m))
             if closest <= env.collision_dist_m:
                 break
             if float(p[0]) > ped_xy_m[0] + 5.0:
@@ -71,7 +67,11 @@ def main(argv: list[str]) -> None:
     agent = active_inference.make(make_params("random"), **agent_kw)
     env = make_params(MODE)
     run = jax.jit(lambda k: rollout.episode(k, agent, env, keep_info=False))
-    step = jax.jit(lambda xy, v, a: scenario.ego_step(xy, v, a, env)[:2])
+    @jax.jit
+    def step(xy, v, a, ped_xy):  # the world's kinematics, and its footprint distance (as ped_distance_m)
+        xy, v, _ = scenario.ego_step(xy, v, a, env)
+        return xy, v, geometry.point_box_distance(ped_xy, xy, scenario.ego_size(env))
+
     n_to = n_pass = 0
     for i in range(n_episodes):
         ep = jax.tree.map(np.asarray, run(jax.random.PRNGKey(episode_seed(0, MODE, i))))

@@ -1,7 +1,7 @@
 """``aifdrive frontier``: the Pareto front and the dominance statement on hand-made points, and a tiny
-sweep end to end (reactive at two safety margins, the three committed PPO-LSTM policies, two modes, one episode
-each): a normal evaluate run folder per point, tables whose numbers are the run folders', a figure, a
-resume that runs nothing."""
+sweep end to end (reactive at two safety margins, the three committed PPO-LSTM policies, two modes, one
+episode each): a normal evaluate run folder per point, tables whose numbers are the run folders', a
+figure, a resume that runs nothing."""
 
 import json
 import math
@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from aifdrive.evaluation import frontier as fr
 from aifdrive.agents.ppo_lstm import DEFAULT_CHECKPOINT_DIR
+from aifdrive.evaluation import frontier as fr
 from aifdrive.evaluation import store
 from aifdrive.viz import frontier as fr_fig
 
