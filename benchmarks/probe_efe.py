@@ -35,7 +35,8 @@ from aifdrive.world.params import make_params  # noqa: E402
 
 def candidates(plan, horizon: int) -> dict:
     """The plan, the plan started 1, 2 and 4 steps sooner, full throttle, full brake, and swerves: full lateral
-    acceleration to the left (L) or right (R) for n steps then 0.5 s back, at a constant longitudinal one."""
+    acceleration to the left (L) or right (R) for n steps then 0.5 s back, at a constant longitudinal one.
+    ``main`` adds the planner's lateral primitives (to each lateral target) at 0, 1 and 3 m/s^2."""
     out = {"plan": plan}
     for k in (1, 2, 4):
         out[f"plan {k} sooner"] = np.concatenate([plan[k:], np.repeat(plan[-1:], k, 0)])
@@ -89,6 +90,10 @@ def main(argv: list[str]) -> None:
     classes = {"standing": normal & ~walking, "walking": normal & walking, "surge": man == hypotheses.SURGE,
                "reverse": man == hypotheses.REVERSE, "freeze": man == hypotheses.FREEZE}  # fmt: skip
     cands = candidates(np.asarray(after.plan_mps2), p.planner.horizon)
+    lateral = np.asarray(planner.lateral_primitives(ego_xy[1], ego_v[1], p.planner.horizon, p.env))
+    for target, lat in zip(np.asarray(planner.lateral_targets_m(p.env)), lateral):
+        for lon in (0.0, 1.0, 3.0):
+            cands[f"to y {target:.2f} lon {lon:g}"] = np.stack([np.full_like(lat, lon), lat], -1)
     batch = jnp.asarray(np.stack(list(cands.values())))
 
     def scored(mask):

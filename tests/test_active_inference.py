@@ -93,6 +93,15 @@ def test_surge_darts_out_from_hiding_speeds_up_a_walker_and_freezes_one_seen_sta
     assert float(hypotheses.surge_speed(vy, seen, literal)[1]) == 8.0
 
 
+def test_with_surge_until_settled_a_standing_pedestrian_in_view_may_dart_out_until_it_has_settled():
+    vy, seen = jnp.zeros(2), jnp.array([True, False])
+    until = hypotheses.HypothesisParams(surge_until_settled=True)
+    np.testing.assert_allclose(np.asarray(hypotheses.surge_speed(vy, seen, until, settled=False)), [8.0, 8.0])
+    np.testing.assert_allclose(np.asarray(hypotheses.surge_speed(vy, seen, until, settled=True)), [0.0, 8.0])
+    at_once = hypotheses.HypothesisParams()  # the default: it freezes as soon as it is seen standing
+    np.testing.assert_allclose(np.asarray(hypotheses.surge_speed(vy, seen, at_once, settled=False)), [0.0, 8.0])
+
+
 def test_a_settled_pedestrian_in_view_does_not_walk_back_now_unless_settled_reverse():
     """Reverse of standing particles: in view and settled it freezes; hidden, or not settled yet, it walks back
     towards the kerb at reverse_speed_mps (the turning-back pedestrian pauses only an instant)."""

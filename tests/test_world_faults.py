@@ -152,3 +152,10 @@ def test_bad_fault_values_name_the_parameter(name, value, allowed):
         make_params(**{name: value})
     with pytest.raises(ValueError, match=name):
         world_items({name: value})
+
+
+def test_a_bool_world_parameter_takes_true_or_false_only():
+    assert world_items({"ego_point_mass": True}) == (("ego_point_mass", True),)
+    for bad in (1, 1.0, "yes"):
+        with pytest.raises(ValueError, match="ego_point_mass must be true or false"):
+            world_items({"ego_point_mass": bad})

@@ -120,3 +120,18 @@ def test_step_rejects_an_action_of_the_wrong_shape():
     _, s = scenario.reset(jax.random.PRNGKey(0), p)
     with pytest.raises(ValueError, match=r"action must have shape \(2,\)"):
         scenario.step(jax.random.PRNGKey(1), s, jnp.zeros(3), p)
+
+
+@pytest.mark.parametrize("point_mass", [False, True])
+def test_only_the_point_mass_ego_moves_sideways_from_rest(point_mass):
+    """The paper's ego (longitudinal and lateral acceleration) slides sideways at rest, up to the lateral
+    speed limit; ours with the heading limit cannot move sideways without moving forward."""
+    env = make_params("none", ego_point_mass=point_mass)
+    xy, v = jnp.zeros(2), jnp.zeros(2)
+    for _ in range(12):  # 1 s to the 3 m/s lateral speed limit, 2.25 m aside, short of the road edge
+        xy, v, _ = scenario.ego_step(xy, v, jnp.array([0.0, env.ego_accel_lat_max_mps2]), env)
+    assert float(xy[0]) == 0.0
+    if point_mass:
+        assert float(v[1]) == pytest.approx(env.ego_lat_speed_max_mps) and float(xy[1]) == pytest.approx(2.25)
+    else:
+        assert float(xy[1]) == 0.0 and float(v[1]) == 0.0

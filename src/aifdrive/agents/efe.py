@@ -78,6 +78,10 @@ class Preferences:
                                        doc="with margin_speed_mps: a particle whose rollout moves across slower than this "
                                            "over a collision block stands (the ahead margin applies to it); "
                                            "as HypothesisParams.moving_speed_mps")
+    ahead_absorbing: bool = ranged(True, static=True,
+                                   doc="with margin_speed_mps: True, the ahead margin's o_c absorbs as a collision does; "
+                                       "False, it is priced step by step (a stand-off preference), only the speed's "
+                                       "margin absorbing")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
                                   doc="a pedestrian in view shows a hypothesis once it strays this far "
                                       "from the expected path")
@@ -203,13 +207,35 @@ def soft_collision_pairs(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences,
     ``prefs.ahead_margin_m``, fully where the lateral gap is 0 and not at all from ``collision_dist_m`` on:
     room to steer round a pedestrian who stands in the ego's path."""
     margin = prefs.safety_margin_m if margin_m is None else margin_m
+    dx, dy, dist = _footprint_gaps(ego_x_m, ego_y_m, ped_x_m, ped_y_m, env)
+    if standing is not None:
+        margin = _ahead_margin(margin, dx, dy, standing, prefs, env)
+    return _ramp(dist, margin, env)
+
+
+def soft_collision_split(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences, env: EnvParams, margin_m, standing):
+    """``soft_collision_pairs`` with the margin ``margin_m`` alone and with the ahead margin of ``standing``
+    as well, from one distance: (o_c, o_c with the ahead margin), each broadcast."""
+    dx, dy, dist = _footprint_gaps(ego_x_m, ego_y_m, ped_x_m, ped_y_m, env)
+    return _ramp(dist, margin_m, env), _ramp(dist, _ahead_margin(margin_m, dx, dy, standing, prefs, env), env)
+
+
+def _footprint_gaps(ego_x_m, ego_y_m, ped_x_m, ped_y_m, env: EnvParams):
+    """(dx, dy, distance) from the ego footprint to the pedestrian point [m], broadcast."""
     dx = jnp.maximum(jnp.abs(ped_x_m - ego_x_m) - 0.5 * env.ego_length_m, 0.0)
     dy = jnp.maximum(jnp.abs(ped_y_m - ego_y_m) - 0.5 * env.ego_width_m, 0.0)
-    dist = jnp.sqrt(dx * dx + dy * dy)
-    if standing is not None:
-        ahead = jnp.clip(1.0 - dy / env.collision_dist_m, 0.0, 1.0) * (dx > 0) * standing
-        margin = margin + (prefs.ahead_margin_m - margin) * ahead
-    return jnp.clip((env.collision_dist_m + margin - dist) / jnp.maximum(margin, 1e-3), 0.0, 1.0)
+    return dx, dy, jnp.sqrt(dx * dx + dy * dy)
+
+
+def _ahead_margin(margin_m, dx, dy, standing, prefs: Preferences, env: EnvParams):
+    """The margin blended to ``prefs.ahead_margin_m`` towards a standing pedestrian ahead (or behind)."""
+    ahead = jnp.clip(1.0 - dy / env.collision_dist_m, 0.0, 1.0) * (dx > 0) * standing
+    return margin_m + (prefs.ahead_margin_m - margin_m) * ahead
+
+
+def _ramp(dist_m, margin_m, env: EnvParams):
+    """Soft o_c: 1 within the collision distance, 0 from ``margin_m`` further out."""
+    return jnp.clip((env.collision_dist_m + margin_m - dist_m) / jnp.maximum(margin_m, 1e-3), 0.0, 1.0)
 
 
 def speed_margin(speed_mps, prefs: Preferences):
@@ -338,8 +364,8 @@ def braked_position(x0_m, y0_m, vx0_mps, vy0_mps, n_steps, env: EnvParams):
     """Ego position after ``n_steps`` (>= 0) steps of the strongest brake with no lateral acceleration, from
     (x0, y0) at (vx0, vy0): the world's semi-implicit Euler (``scenario.ego_step``) in closed form. Step i
     moves vx_i = max(vx0 - a dt i, 0) along the road and min(|vy0|, vx_i tan(heading max)) across (the lateral
-    speed held until the heading limit takes it down with the speed; the footprint stops at a road edge).
-    Shapes broadcast."""
+    speed held until the heading limit takes it down with the speed; with ``ego_point_mass`` held for all
+    n_steps; the footprint stops at a road edge). Shapes broadcast."""
     dt, decel = env.dt_s, -env.ego_accel_lon_min_mps2
     tan_h = jnp.tan(env.ego_heading_max_rad)
     dv = jnp.maximum(decel * dt, 1e-6)  # speed lost per braking step
@@ -347,7 +373,10 @@ def braked_position(x0_m, y0_m, vx0_mps, vy0_mps, n_steps, env: EnvParams):
     lon = lambda q: q * vx0_mps - decel * dt * 0.5 * q * (q + 1.0)  # sum of vx_i over i = 1..q
     speed_y = jnp.abs(vy0_mps)
     held = jnp.clip(jnp.floor((vx0_mps - speed_y / jnp.maximum(tan_h, 1e-9)) / dv), 0.0, j)  # steps still at |vy0|
-    lat = held * speed_y + tan_h * (lon(j) - lon(held))
+    if env.ego_point_mass:
+        lat = jnp.maximum(n_steps, 0.0) * speed_y
+    else:
+        lat = held * speed_y + tan_h * (lon(j) - lon(held))
     half_w = 0.5 * env.ego_width_m
     y = jnp.clip(y0_m + jnp.sign(vy0_mps) * dt * lat, env.road_right_edge_y_m + half_w, env.road_left_edge_y_m - half_w)
     return x0_m + dt * lon(j), y
@@ -394,10 +423,16 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     if prefs.margin_speed_mps > 0:
         standing = standing_blocks(peds.coll_y_m, stride, prefs.standing_speed_mps, env)
 
-    def oc_at(x, y, px, py, s, speed_mps):  # soft o_c at collision step s, the margin at the ego's speed
+    split = standing is not None and not prefs.ahead_absorbing
+
+    def oc_at(x, y, px, py, s, speed_mps):
+        """Soft o_c at collision step s, the margin at the ego's speed: (absorbing o_c, o_c priced at this step
+        only, or None). With ``ahead_absorbing`` off, the ahead margin is the second, the speed's the first."""
         if standing is None:
-            return soft_collision_pairs(x, y, px, py, prefs, env)
-        return soft_collision_pairs(x, y, px, py, prefs, env, speed_margin(speed_mps, prefs), standing[s][None])
+            return soft_collision_pairs(x, y, px, py, prefs, env), None
+        if split:
+            return soft_collision_split(x, y, px, py, prefs, env, speed_margin(speed_mps, prefs), standing[s][None])
+        return soft_collision_pairs(x, y, px, py, prefs, env, speed_margin(speed_mps, prefs), standing[s][None]), None
 
     for s in range(n_s):
         ex, ey = ego[:, s, 0][:, None], ego[:, s, 1][:, None]
@@ -415,14 +450,20 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
             vx0 = jnp.where(new, ego_v_mps[:, i, 0][:, None], vx0)
             vy0 = jnp.where(new, ego_v_mps[:, i, 1][:, None], vy0)
             cost_react = jnp.where(new, comfort[:, s][:, None], cost_react)
-        oc = oc_at(ex, ey, px, py, s, ego_v_mps[:, steps[s], 0][:, None])
+        oc, oc_step = oc_at(ex, ey, px, py, s, ego_v_mps[:, steps[s], 0][:, None])
         lag = (steps[s] + 1 - t_react).astype(jnp.float32)  # brake steps taken by step k_s
         bx, by = braked_position(x0, y0, vx0, vy0, lag, env)
-        oc_br = jnp.where(lag >= 1, oc_at(bx, by, px, py, s, vx0), oc)
+        braked, braked_step = oc_at(bx, by, px, py, s, vx0)
+        oc_br = jnp.where(lag >= 1, braked, oc)
         cm_nom = oc if s == 0 else jnp.maximum(cm_nom, oc)
         cm_br = oc_br if s == 0 else jnp.maximum(cm_br, oc_br)
-        p_nom.append(cm_nom @ w)
-        gap = d[s] * (cm_br - cm_nom)
+        if split:  # this step's P(o_c): the collided-by-now o_c or the stand-off here, whichever is larger
+            now_nom = jnp.maximum(cm_nom, oc_step)
+            now_br = jnp.maximum(cm_br, jnp.where(lag >= 1, braked_step, oc_step))
+        else:
+            now_nom, now_br = cm_nom, cm_br
+        p_nom.append(now_nom @ w)
+        gap = d[s] * (now_br - now_nom)
         extra = gap if s == 0 else extra + gap
     log_p1, log_p0 = collision_log_probs(prefs)
     per_oc = log_p0 - log_p1  # nats per unit of discounted o_c

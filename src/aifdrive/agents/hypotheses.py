@@ -42,6 +42,9 @@ class HypothesisParams:
     moving_speed_mps: float = ranged(0.5, 0.0, 20.0, doc="a particle faster than this (laterally) is moving: it surges along its motion")
     seen_standing_surge: bool = ranged(False, static=True,
                                        doc="True: a standing particle the ego sees now may also dart out now (else it freezes)")
+    surge_until_settled: bool = ranged(False, static=True,
+                                       doc="True: a standing particle in view may still dart out now until the "
+                                           "pedestrian has settled (belief.settle); then its Surge freezes")
     settled_reverse: bool = ranged(False, static=True,
                                    doc="True: a settled pedestrian (belief.settle) in view may still walk back now "
                                        "(else the Reverse of its standing particles in view freezes)")
@@ -73,7 +76,7 @@ def standing_in_view(vy_mps, seen_now, hp: HypothesisParams):
     return seen_now & (jnp.abs(vy_mps) <= hp.moving_speed_mps)
 
 
-def surge_speed(vy_mps, seen_now, hp: HypothesisParams):
+def surge_speed(vy_mps, seen_now, hp: HypothesisParams, settled=True):
     """Lateral speed of a Surge, (N,). A moving particle speeds up along its motion (a deceptive walker
     breaking into a run); a standing one out of view darts out across the road (the occluded pedestrian).
     A standing one in view freezes instead (unless ``seen_standing_surge``): imagined darting out *now*,
@@ -82,6 +85,8 @@ def surge_speed(vy_mps, seen_now, hp: HypothesisParams):
     moving = jnp.abs(vy_mps) > hp.moving_speed_mps
     dart = jnp.where(moving, jnp.sign(vy_mps), 1.0) * hp.surge_speed_mps
     frozen = standing_in_view(vy_mps, seen_now, hp) & (not hp.seen_standing_surge)
+    if hp.surge_until_settled:
+        frozen = frozen & settled
     return jnp.where(frozen, 0.0, dart)
 
 
@@ -99,7 +104,7 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     n = belief.mean.shape[0]
     wait_s = jax.random.exponential(key, (n,)) / jnp.maximum(hp.rollout_hazard_per_s, 1e-9)
     vy_now = belief.mean[:, 3]
-    surge = surge_speed(vy_now, seen_now, hp)
+    surge = surge_speed(vy_now, seen_now, hp, settled)
     rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
     if not hp.settled_reverse:
         rev_speed = jnp.where(settled & standing_in_view(vy_now, seen_now, hp), 0.0, rev_speed)

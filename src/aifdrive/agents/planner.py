@@ -39,6 +39,9 @@ class PlannerParams:
     cem_smoothing: float = ranged(0.2, 0.0, 1.0, doc="share of the old mean/std kept at each refit")
     primitive_share: float = ranged(0.16, 0.0, 0.5, static=True,
                                     doc="share of every sample set given a constant longitudinal acceleration (brake .. throttle)")
+    lateral_primitive_share: float = ranged(0.0, 0.0, 0.5, static=True,
+                                            doc="share of every sample set that steers to one of four lateral targets "
+                                                "(``lateral_primitives``) at a constant longitudinal acceleration; 0: none")
 
     def __post_init__(self):
         if config.is_concrete(self):
@@ -53,6 +56,11 @@ config.register(PlannerParams)
 def n_primitives(pp: PlannerParams) -> int:
     """round(primitive_share M) (16 at M = 100), never the mean's slot 0."""
     return min(round(pp.primitive_share * pp.n_policies), pp.n_policies - 1)
+
+
+def n_lateral_primitives(pp: PlannerParams) -> int:
+    """round(lateral_primitive_share M), in the slots after the longitudinal primitives."""
+    return min(round(pp.lateral_primitive_share * pp.n_policies), pp.n_policies - 1 - n_primitives(pp))
 
 
 class PlanResult(NamedTuple):
@@ -114,19 +122,62 @@ def with_primitives(cand, n: int, env: EnvParams):
     return cand.at[1 : 1 + n, :, 0].set(lon)
 
 
-def _sample(key, mean, std, pp: PlannerParams, env: EnvParams):
+def lateral_targets_m(env: EnvParams):
+    """The lateral primitives' targets (4,): the lowest y the footprint keeps 0.3 m inside the right road
+    edge, the ego lane's centre, the lane line, and the highest y 0.3 m inside the left edge."""
+    half_w = 0.5 * env.ego_width_m
+    right = env.road_right_edge_y_m
+    return jnp.array([right + half_w + 0.3, right + 0.5 * env.lane_width_m, right + env.lane_width_m,
+                      env.road_left_edge_y_m - half_w - 0.3])  # fmt: skip
+
+
+def lateral_primitives(y_m, vy_mps, horizon: int, env: EnvParams, gain_per_s2=2.0, damping_per_s=2.5):
+    """Lateral accelerations (4, T) that steer the ego from (y, vy) to each of ``lateral_targets_m``: a PD
+    law (near critically damped) run open loop on the lateral motion alone, clipped to the ego's limits.
+
+    Why: a pass round a pedestrian who stands in the lane is a shift of 2-4 m and then a drive, which the
+    smooth noise around a standing plan almost never draws; these offer it at every step."""
+    targets = lateral_targets_m(env)
+    a_max, vy_max, dt = env.ego_accel_lat_max_mps2, env.ego_lat_speed_max_mps, env.dt_s
+
+    def body(carry, _):
+        y, vy = carry
+        a = jnp.clip(gain_per_s2 * (targets - y) - damping_per_s * vy, -a_max, a_max)
+        vy = jnp.clip(vy + a * dt, -vy_max, vy_max)
+        return (y + vy * dt, vy), a
+
+    _, a = jax.lax.scan(body, (jnp.full(4, y_m), jnp.full(4, vy_mps)), None, length=horizon)
+    return a.T
+
+
+def with_lateral_primitives(cand, start: int, n: int, lateral_mps2, env: EnvParams):
+    """Give candidates start..start + n - 1 the lateral profiles ``lateral_mps2`` (L, T) at the 4 longitudinal
+    levels of ``with_primitives``: candidate start + i takes level i mod 4 and profile (i // 4) mod L, so 16
+    cover every pair of 4 targets. cand (M, T, 2)."""
+    levels = jnp.linspace(env.ego_accel_lon_min_mps2, env.ego_accel_lon_max_mps2, 4)
+    idx = jnp.arange(n)
+    lon = jnp.broadcast_to(levels[idx % 4][:, None], (n, cand.shape[1]))
+    lat = lateral_mps2[(idx // 4) % lateral_mps2.shape[0]]
+    return cand.at[start : start + n].set(jnp.stack([lon, lat], axis=-1))
+
+
+def _sample(key, mean, std, pp: PlannerParams, env: EnvParams, lateral_mps2=None):
     noise = smooth_noise(key, pp.n_policies, pp.horizon, pp.knot_every)
     cand = mean[None] + std[None] * noise.at[0].set(0.0)  # keep the current mean among the candidates
-    return clip_action(with_primitives(cand, n_primitives(pp), env), env)
+    cand = with_primitives(cand, n_primitives(pp), env)
+    if lateral_mps2 is not None and n_lateral_primitives(pp) > 0:
+        cand = with_lateral_primitives(cand, 1 + n_primitives(pp), n_lateral_primitives(pp), lateral_mps2, env)
+    return clip_action(cand, env)
 
 
-def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams) -> PlanResult:
-    """One planning step. mean (T, 2) warm start; cost_fn(actions (M, T, 2)) -> G (M,)."""
+def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams, lateral_mps2=None) -> PlanResult:
+    """One planning step. mean (T, 2) warm start; cost_fn(actions (M, T, 2)) -> G (M,); lateral_mps2 (4, T)
+    the lateral primitives (``lateral_primitives``; used when ``lateral_primitive_share`` > 0)."""
     std = initial_std(pp)
 
     def cem_iter(carry, k):
         mean, std = carry
-        cand = _sample(k, mean, std, pp, env)
+        cand = _sample(k, mean, std, pp, env, lateral_mps2)
         cost = cost_fn(cand)
         _, idx = jax.lax.top_k(-cost, pp.n_elites)
         elites = cand[idx]
@@ -138,7 +189,7 @@ def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams) -> PlanResu
     # K iterations in all: K - 1 CEM refits, then the MPPI average over the K-th sample set
     keys = jax.random.split(key, max(pp.cem_iters, 1))
     (mean, std), _ = jax.lax.scan(cem_iter, (mean_mps2, std), keys[:-1])
-    cand = _sample(keys[-1], mean, std, pp, env)
+    cand = _sample(keys[-1], mean, std, pp, env, lateral_mps2)
     cost = cost_fn(cand)
     w = jax.nn.softmax(-(cost - cost.min()) / pp.temperature)
     actions = clip_action(jnp.einsum("m,mtc->tc", w, cand), env)
@@ -168,7 +219,8 @@ def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp
 
     Returns (PlanResult, the plan's discounted terms dict of (), planned ego xy (T, 2))."""
     cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env, seen_now, expected)
-    res = plan(key, shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env)
+    lateral = lateral_primitives(ego_xy_m[1], ego_v_mps[1], pp.horizon, env) if n_lateral_primitives(pp) else None
+    res = plan(key, shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env, lateral)
     _, terms = cost_fn(res.actions_mps2[None])
     planned_xy, _, _ = rollout_ego(ego_xy_m, ego_v_mps, res.actions_mps2[None], env)
     return res, {k: v[0] for k, v in terms.items()}, planned_xy[0]

@@ -38,7 +38,7 @@ def agent_world(world: Sequence[tuple[str, Any]] = ()):
 def world_items(world: Mapping[str, Any] | Sequence[tuple[str, Any]] | None,
                 mode_hint: str = "choose the modes with --modes") -> tuple[tuple[str, Any], ...]:
     """World overrides as sorted (name, value) pairs, checked and typed (numbers of float fields as
-    floats): ValueError naming a parameter that is not a world parameter, has the wrong type or is out
+    floats, true or false for a bool field): ValueError naming a parameter that is not a world parameter, has the wrong type or is out
     of its range. ``mode_hint`` (the mode is no override) says where the caller sets the mode."""
     items = tuple(sorted(dict(world or {}).items()))
     types = {f.name: f.type for f in fields(EnvParams) if f.name != "mode"}
@@ -48,6 +48,11 @@ def world_items(world: Mapping[str, Any] | Sequence[tuple[str, Any]] | None,
             raise ValueError(f"mode is not a world parameter; {mode_hint}")
         if name not in types:
             raise ValueError(f"unknown world parameter {name!r}; see the fields of aifdrive.world.params.EnvParams")
+        if types[name] in (bool, "bool"):
+            if not isinstance(value, bool):
+                raise ValueError(f"world parameter {name} must be true or false; got {value!r}")
+            out.append((name, value))
+            continue
         whole = types[name] in (int, "int")
         if isinstance(value, bool) or not isinstance(value, numbers.Integral if whole else numbers.Real):
             raise ValueError(f"world parameter {name} must be {'an integer' if whole else 'a number'}; got {value!r}")

@@ -135,14 +135,17 @@ def clip_action(action_mps2, params: EnvParams):
 def ego_step(xy_m, v_mps, action_mps2, params: EnvParams):
     """Ego kinematics: a point-mass double integrator in the road frame (semi-implicit Euler).
 
-    Speed in [0, ego_speed_max]; |vy| <= min(ego_lat_speed_max, vx tan(ego_heading_max)); the
-    footprint stays between the road edges. Shapes (..., 2). Returns (xy, v, realised acceleration).
+    Speed in [0, ego_speed_max]; |vy| <= min(ego_lat_speed_max, vx tan(ego_heading_max)), or
+    |vy| <= ego_lat_speed_max with ``ego_point_mass`` (the paper's ego); the footprint stays between the
+    road edges. Shapes (..., 2). Returns (xy, v, realised acceleration).
     Shared with the agents' internal models, so they predict the ego exactly as the world moves it.
     """
     dt = params.dt_s
     a = clip_action(action_mps2, params)
     vx = jnp.clip(v_mps[..., 0] + a[..., 0] * dt, 0.0, params.ego_speed_max_mps)
-    vy_lim = jnp.minimum(params.ego_lat_speed_max_mps, vx * jnp.tan(params.ego_heading_max_rad))
+    vy_lim = params.ego_lat_speed_max_mps
+    if not params.ego_point_mass:
+        vy_lim = jnp.minimum(vy_lim, vx * jnp.tan(params.ego_heading_max_rad))
     vy = jnp.clip(v_mps[..., 1] + a[..., 1] * dt, -vy_lim, vy_lim)
     x = xy_m[..., 0] + vx * dt
     y_raw = xy_m[..., 1] + vy * dt
