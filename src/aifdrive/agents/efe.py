@@ -367,15 +367,15 @@ def braked_position(x0_m, y0_m, vx0_mps, vy0_mps, n_steps, env: EnvParams):
     speed held until the heading limit takes it down with the speed; with ``ego_point_mass`` held for all
     n_steps; the footprint stops at a road edge). Shapes broadcast."""
     dt, decel = env.dt_s, -env.ego_accel_lon_min_mps2
-    tan_h = jnp.tan(env.ego_heading_max_rad)
     dv = jnp.maximum(decel * dt, 1e-6)  # speed lost per braking step
     j = jnp.clip(n_steps, 0.0, jnp.floor(vx0_mps / dv))
     lon = lambda q: q * vx0_mps - decel * dt * 0.5 * q * (q + 1.0)  # sum of vx_i over i = 1..q
     speed_y = jnp.abs(vy0_mps)
-    held = jnp.clip(jnp.floor((vx0_mps - speed_y / jnp.maximum(tan_h, 1e-9)) / dv), 0.0, j)  # steps still at |vy0|
     if env.ego_point_mass:
         lat = jnp.maximum(n_steps, 0.0) * speed_y
     else:
+        tan_h = jnp.tan(env.ego_heading_max_rad)
+        held = jnp.clip(jnp.floor((vx0_mps - speed_y / jnp.maximum(tan_h, 1e-9)) / dv), 0.0, j)  # steps still at |vy0|
         lat = held * speed_y + tan_h * (lon(j) - lon(held))
     half_w = 0.5 * env.ego_width_m
     y = jnp.clip(y0_m + jnp.sign(vy0_mps) * dt * lat, env.road_right_edge_y_m + half_w, env.road_left_edge_y_m - half_w)

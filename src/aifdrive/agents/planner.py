@@ -110,6 +110,11 @@ def shift_plan(actions_mps2):
     return jnp.concatenate([actions_mps2[1:], actions_mps2[-1:]], axis=0)
 
 
+def primitive_levels_mps2(env: EnvParams):
+    """The primitives' 4 longitudinal accelerations (4,), evenly from the strongest braking to full throttle."""
+    return jnp.linspace(env.ego_accel_lon_min_mps2, env.ego_accel_lon_max_mps2, 4)
+
+
 def with_primitives(cand, n: int, env: EnvParams):
     """Give candidates 1..n a constant longitudinal acceleration, cycling through 4 levels evenly from the
     strongest braking to full throttle; their lateral profiles stay as sampled. cand (M, T, 2).
@@ -117,7 +122,7 @@ def with_primitives(cand, n: int, env: EnvParams):
     Why: the Gaussian around a warm start cannot leave a braking plan once the car stands (braking at
     rest costs nothing, so the mean drifts to hard braking and "go" lies many std away); these give the
     refit a way out at every step (going, with varied swerves) and always offer a full brake."""
-    levels = jnp.linspace(env.ego_accel_lon_min_mps2, env.ego_accel_lon_max_mps2, 4)
+    levels = primitive_levels_mps2(env)
     lon = jnp.broadcast_to(levels[jnp.arange(n) % 4][:, None], (n, cand.shape[1]))
     return cand.at[1 : 1 + n, :, 0].set(lon)
 
@@ -154,7 +159,7 @@ def with_lateral_primitives(cand, start: int, n: int, lateral_mps2, env: EnvPara
     """Give candidates start..start + n - 1 the lateral profiles ``lateral_mps2`` (L, T) at the 4 longitudinal
     levels of ``with_primitives``: candidate start + i takes level i mod 4 and profile (i // 4) mod L, so 16
     cover every pair of 4 targets. cand (M, T, 2)."""
-    levels = jnp.linspace(env.ego_accel_lon_min_mps2, env.ego_accel_lon_max_mps2, 4)
+    levels = primitive_levels_mps2(env)
     idx = jnp.arange(n)
     lon = jnp.broadcast_to(levels[idx % 4][:, None], (n, cand.shape[1]))
     lat = lateral_mps2[(idx // 4) % lateral_mps2.shape[0]]
@@ -165,7 +170,7 @@ def _sample(key, mean, std, pp: PlannerParams, env: EnvParams, lateral_mps2=None
     noise = smooth_noise(key, pp.n_policies, pp.horizon, pp.knot_every)
     cand = mean[None] + std[None] * noise.at[0].set(0.0)  # keep the current mean among the candidates
     cand = with_primitives(cand, n_primitives(pp), env)
-    if lateral_mps2 is not None and n_lateral_primitives(pp) > 0:
+    if lateral_mps2 is not None:
         cand = with_lateral_primitives(cand, 1 + n_primitives(pp), n_lateral_primitives(pp), lateral_mps2, env)
     return clip_action(cand, env)
 

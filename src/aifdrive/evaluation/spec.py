@@ -38,8 +38,8 @@ def agent_world(world: Sequence[tuple[str, Any]] = ()):
 def world_items(world: Mapping[str, Any] | Sequence[tuple[str, Any]] | None,
                 mode_hint: str = "choose the modes with --modes") -> tuple[tuple[str, Any], ...]:
     """World overrides as sorted (name, value) pairs, checked and typed (numbers of float fields as
-    floats, true or false for a bool field): ValueError naming a parameter that is not a world parameter, has the wrong type or is out
-    of its range. ``mode_hint`` (the mode is no override) says where the caller sets the mode."""
+    floats, true or false for a bool field): ValueError naming a parameter that is not a world parameter,
+    has the wrong type or is out of its range. ``mode_hint`` (the mode is no override) says where the caller sets the mode."""
     items = tuple(sorted(dict(world or {}).items()))
     types = {f.name: f.type for f in fields(EnvParams) if f.name != "mode"}
     out = []
