@@ -7,10 +7,16 @@ m/s^2, the full lateral acceleration to one side for k steps, then the lateral s
 pedestrian stands where the episode left it. A manoeuvre passes when the car gets 5 m beyond the pedestrian
 with its footprint farther than ``collision_dist_m`` throughout; the closest approach of the first one found
 is printed. A run that timed out beyond the pedestrian is reported as not blocked. ``--ego-y Y`` moves the car to lateral position Y first: would it pass had it stopped there?
-The car cannot reverse (speed in [0, max]), so "None" means no pass at all for this car.
+The car cannot reverse (speed in [0, max]), so "None" means no pass at all for this car. Each line also
+gives the room on each side: the lateral gap from the footprint to the pedestrian with the car as far
+right or left as it goes without the edge cost (a pass on that side needs more than ``collision_dist_m``,
+and at speed v the speed margin's v / ``margin_speed_mps`` x ``safety_margin_m`` on top). World parameters
+come after N, agent parameters after ``--`` (as ``benchmarks/world_variants.py``).
 
     python benchmarks/sudden_stop_oracle.py 20
     python benchmarks/sudden_stop_oracle.py 20 --ego-y -0.75   # stopped at the right edge instead
+    python benchmarks/sudden_stop_oracle.py 120 ego_point_mass=true -- lateral_primitive_share=0.16 \
+        surge_until_settled=true ahead_absorbing=false
 """
 
 from __future__ import annotations
@@ -63,9 +69,12 @@ def main(argv: list[str]) -> None:
     if "--ego-y" in rest:
         i = rest.index("--ego-y")
         ego_y, rest = float(rest[i + 1]), rest[:i] + rest[i + 2 :]
-    agent_kw = parse_set(rest[rest.index("--") + 1 :] if "--" in rest else [])
-    agent = active_inference.make(make_params("random"), **agent_kw)
-    env = make_params(MODE)
+    cut = rest.index("--") if "--" in rest else len(rest)
+    world, agent_kw = parse_set(rest[:cut]), parse_set(rest[cut + 1 :])
+    agent = active_inference.make(make_params("random", **world), **agent_kw)
+    env = make_params(MODE, **world)
+    half_w, edge = 0.5 * env.ego_width_m, env.road_right_edge_y_m
+    lowest_y, highest_y = edge + half_w + 0.25, env.road_left_edge_y_m - half_w - 0.25  # no edge cost inside
     run = jax.jit(lambda k: rollout.episode(k, agent, env, keep_info=False))
     @jax.jit
     def step(xy, v, a, ped_xy):  # the world's kinematics, and its footprint distance (as ped_distance_m)
@@ -88,8 +97,10 @@ def main(argv: list[str]) -> None:
             continue
         found = first_pass(xy, v, ped, env, step)
         n_to, n_pass = n_to + 1, n_pass + (found is not None)
+        room_right, room_left = ped[1] - lowest_y - half_w, highest_y - half_w - ped[1]
         print(f"episode {i:3d}: car ({xy[0]:.2f}, {xy[1]:.2f}) m, pedestrian ({ped[0]:.2f}, {ped[1]:.2f}) m, "
-              f"bumper gap {gap:.2f} m, pass {found}", flush=True)  # fmt: skip
+              f"bumper gap {gap:.2f} m, room right {room_right:.2f} / left {room_left:.2f} m, car on the "
+              f"{'left' if xy[1] > ped[1] else 'right'}, pass {found}", flush=True)  # fmt: skip
     print(f"{n_pass} of {n_to} runs that timed out behind the pedestrian have a pass")
 
 

@@ -6,6 +6,7 @@ Most runs use a cruise-and-brake driver defined here (it compiles in seconds); `
 module-level so every build shares one compiled function.
 """
 
+import dataclasses
 import json
 import math
 import socket
@@ -215,6 +216,26 @@ def test_reproduce_and_its_ablation_run_every_configuration_in_the_overridden_wo
     with pytest.raises(store.RunMismatch, match="world_overrides"):  # the sweep's own identity
         sweeps.reproduce(tmp_path, episodes_per_mode=1, seed=3, agents=("active_inference",), workers=0,
                          progress=False, factory=seen_world_ablation_agent)  # fmt: skip
+
+
+def test_reproduce_takes_the_ablation_rows_a_frontier_run_already_ran(tmp_path):
+    """A frontier point of exactly an ablation row's configuration is taken over, not run again; a point of
+    another configuration (here another seed) is not."""
+    world = {"max_steps": 20}
+    cfgs = sweeps._ablation_evals(1, 3, sweeps.MODES, None, world, seen_world_ablation_agent)
+    same, other = sweeps.ablation_label(0.3, 0.8), sweeps.ablation_label(0.0, 0.8)
+    src = tmp_path / "frontier" / "active_inference"
+    run.evaluate(cfgs[same], src / same, batch_size=1, workers=0, progress=False)
+    run.evaluate(dataclasses.replace(cfgs[other], seed=4), src / other, batch_size=1, workers=0, progress=False)
+    out = tmp_path / "reproduction"
+    sweeps.reproduce(out, episodes_per_mode=1, seed=3, agents=("active_inference",), world=world, batch_size=1,
+                     workers=0, progress=False, factory=seen_world_ablation_agent, reuse_from=src)  # fmt: skip
+    taken = json.loads(read(out / "ablation" / same, "manifest.json"))["execution"]
+    assert taken["reused_from"] == str((src / same).resolve())
+    assert taken["episodes_run"] == json.loads(read(src / same, "manifest.json"))["execution"]["episodes_run"]
+    assert read(out / "ablation" / same, "episodes.csv") == read(src / same, "episodes.csv")
+    assert "reused_from" not in json.loads(read(out / "ablation" / other, "manifest.json"))["execution"]
+    assert json.loads(read(out / "ablation" / other, "manifest.json"))["config"]["seed"] == 3
 
 
 @pytest.mark.parametrize("command", [

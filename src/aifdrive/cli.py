@@ -288,7 +288,8 @@ def reproduce(
     agents: str = typer.Option(",".join(AGENTS), help="baseline-table agents, comma-separated"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override (every ablation row and ours)"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
-    frontier: Optional[Path] = typer.Option(None, help="a frontier run folder: REPRODUCTION.md states its dominance comparison"),
+    frontier: Optional[Path] = typer.Option(None, help="a frontier run folder: REPRODUCTION.md states its dominance "
+                                            "comparison, and the ablation rows it already ran are taken from it"),
     *,
     batching: Batching,
 ) -> None:
@@ -302,7 +303,8 @@ def reproduce(
         comparison = None if frontier is None else fr.comparison_md(fr.read(frontier))
         path = sweeps.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names,
                                 extra=spec.parse_set(set_), world=_world(param, "reproduce runs every mode"),
-                                frontier_md=comparison, **batching._asdict())  # fmt: skip
+                                frontier_md=comparison, reuse_from=None if frontier is None else frontier / "active_inference",
+                                **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo(path.read_text().split("\n## Comparison")[0])

@@ -115,10 +115,14 @@ def _title(cfg: EvalConfig) -> str:
 
 def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_BATCH, executor=None,
              workers: int | None = None, backend: str = "local", address: str | None = None,
-             progress: bool = True, max_batches: int | None = None, label: str | None = None) -> RunResult:  # fmt: skip
+             progress: bool = True, max_batches: int | None = None, label: str | None = None,
+             reuse_from: Path | str | None = None) -> RunResult:  # fmt: skip
     """Run (or resume) ``cfg`` into ``out_dir``. ``executor`` shares workers across runs (else one is made
     with ``workers``/``backend`` and closed). ``max_batches`` stops after that many batches (a planned
-    interruption; rerun to resume). Raises ValueError (bad agent overrides) or store.RunMismatch."""
+    interruption; rerun to resume). ``reuse_from``: another run folder; when ``out_dir`` is new and that
+    folder holds a run of exactly this configuration, its finished batches are taken over (the same
+    episodes, as the seed fixes them) and only the rest is run. Raises ValueError (bad agent overrides) or
+    store.RunMismatch."""
     from tqdm import tqdm
 
     if batch_size < 1:
@@ -131,6 +135,8 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
     t_start = time.perf_counter()
     with store.own(out_dir, "batches"):
         stored = store.check_identity(out_dir, ident, derived=("agent_params", "agent_params_digest", "world"))
+        if stored is None and reuse_from is not None:
+            stored = store.adopt_batches(out_dir, reuse_from, ident)
         wanted = {(m, i) for m in cfg.modes for i in range(cfg.episodes_per_mode)}
         rows = [r for r in store.read_batches(out_dir) if (r["mode"], r["episode"]) in wanted]
         tasks = plan_batches(cfg, {(r["mode"], r["episode"]) for r in rows}, batch_size)
@@ -143,6 +149,7 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
                 "wall_s": prev.get("wall_s", 0.0), "episodes_run": prev.get("episodes_run", 0),
                 "batch_compute_s": prev.get("batch_compute_s", 0.0), "batch_episode_slots": prev.get("batch_episode_slots", 0),
                 "compile_s": prev.get("compile_s", []), "git_revisions": sorted({*prev.get("git_revisions", []), str(aio.git_revision())}),
+                **({"reused_from": prev["reused_from"]} if "reused_from" in prev else {}),
             },
             "status": "running",
             "paper_reference": paper_src,

@@ -170,6 +170,21 @@ def check_identity(run_dir: Path, config: Mapping, derived: Sequence[str] = ()) 
     return stored
 
 
+def adopt_batches(run_dir: Path, src_dir: Path, config: Mapping) -> dict | None:
+    """Copy ``src_dir``'s finished batches into the new run folder ``run_dir`` when ``src_dir`` holds a run of
+    exactly ``config``; returns the manifest to resume from (the source's, its execution account marked
+    ``reused_from``), or None when there is nothing to take over."""
+    src = read_manifest(src_dir)
+    if src is None or config_differences(src.get("config", {}), config):
+        return None
+    batches = sorted((Path(src_dir) / "batches").glob("[!.]*.csv"))
+    if not batches:
+        return None
+    for p in batches:  # each one atomic: a kill leaves whole batches, which a rerun resumes from
+        aio.atomic_write_text(Path(run_dir) / "batches" / p.name, p.read_text(encoding="utf-8"))
+    return {**src, "execution": {**src.get("execution", {}), "reused_from": str(Path(src_dir).resolve())}}
+
+
 def write_manifest(run_dir: Path, manifest: Mapping) -> Path:
     return aio.write_json(Path(run_dir) / "manifest.json", manifest)
 

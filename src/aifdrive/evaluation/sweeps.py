@@ -70,11 +70,15 @@ def _check_extra(extra: Mapping[str, Any] | None) -> None:
         raise ValueError(f"--set {clash[0]} is what this experiment varies; leave it out")
 
 
-def run_all(cfgs: Mapping[str, EvalConfig], out_dir: Path, batch_size, executor, workers, backend, address, progress):
+def run_all(cfgs: Mapping[str, EvalConfig], out_dir: Path, batch_size, executor, workers, backend, address, progress,
+            reuse_from: Path | None = None):  # fmt: skip
+    """Every configuration as an ``evaluate`` run in ``out_dir/<label>``; with ``reuse_from``, a new run takes over
+    the batches of ``reuse_from/<label>`` when that folder holds the same configuration."""
     own = executor is None
     ex = executor or executor_lib.make_executor(backend, workers, address)
     try:
-        return {label: evaluate(cfg, out_dir / label, batch_size=batch_size, executor=ex, progress=progress, label=label)
+        return {label: evaluate(cfg, out_dir / label, batch_size=batch_size, executor=ex, progress=progress, label=label,
+                                reuse_from=None if reuse_from is None else Path(reuse_from) / label)
                 for label, cfg in cfgs.items()}  # fmt: skip
     finally:
         if own:
@@ -123,15 +127,16 @@ def ablate(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 0, 
            extra: Mapping[str, Any] | None = None, world: Mapping[str, Any] | None = None,
            batch_size: int = DEFAULT_BATCH, workers: int | None = None, backend: str = "local",
            address: str | None = None, progress: bool = True, executor=None,
-           factory: Callable | None = None) -> SweepResult:  # fmt: skip
+           factory: Callable | None = None, reuse_from: Path | str | None = None) -> SweepResult:  # fmt: skip
     """Every ablation configuration as an ``evaluate`` run in ``out_dir/<label>`` (each with the world
     overrides ``world``), then the ablation tables (pooled and per mode) beside the paper's in
-    ``out_dir/ablation.md`` / ``.tex``."""
+    ``out_dir/ablation.md`` / ``.tex``. ``reuse_from``: a folder of runs by label (a frontier run's
+    ``active_inference``): a configuration it already ran is taken from it (``run.evaluate``)."""
     out_dir = Path(out_dir)
     cfgs = _ablation_evals(episodes_per_mode, seed, modes, extra, world, factory)
     t0 = time.perf_counter()
     with store.own(out_dir):  # the tables' folder: one sweep at a time, nothing half-written left
-        runs = run_all(cfgs, out_dir, batch_size, executor, workers, backend, address, progress)
+        runs = run_all(cfgs, out_dir, batch_size, executor, workers, backend, address, progress, reuse_from)
         summaries = {k: r.summary["by_mode"] for k, r in runs.items()}
         report.write_ablation_tables(out_dir, ablation_rows(), summaries, modes)
     return SweepResult(out_dir, summaries, runs, time.perf_counter() - t0)
@@ -141,12 +146,14 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
               agents: Sequence[str] = tuple(AGENTS), extra: Mapping[str, Any] | None = None,
               world: Mapping[str, Any] | None = None, batch_size: int = DEFAULT_BATCH, workers: int | None = None,
               backend: str = "local", address: str | None = None, progress: bool = True,
-              factory: Callable | None = None, frontier_md: str | None = None) -> Path:  # fmt: skip
+              factory: Callable | None = None, frontier_md: str | None = None,
+              reuse_from: Path | str | None = None) -> Path:  # fmt: skip
     """The baseline table (``agents``), the ablation tables and the per-mode tables, ending in
     ``out_dir/REPRODUCTION.md``. ``extra`` overrides go to every active-inference configuration, the world
     overrides ``world`` to every run; "ours" in the baseline table is the ablation's rho_H = 0.3, B0 = 0.8
     run (run once). ``frontier_md``: a frontier run's dominance statement (``frontier.comparison_md``), for
-    REPRODUCTION.md. Rerun to resume."""
+    REPRODUCTION.md. ``reuse_from``: as ``ablate``'s (the ablation rows a frontier run already ran are not
+    run again). Rerun to resume."""
     world = world_items(world)  # refused naming the parameter, before anything is written
     _ablation_evals(episodes_per_mode, seed, MODES, extra, world, factory)  # so is every ablation row
     unknown = [a for a in agents if a not in AGENTS]
@@ -167,7 +174,8 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
         ex = executor_lib.make_executor(backend, workers, address)
         try:
             abl = ablate(out_dir / "ablation", episodes_per_mode=episodes_per_mode, seed=seed, extra=extra, world=world,
-                         batch_size=batch_size, progress=progress, executor=ex, factory=factory)  # fmt: skip
+                         batch_size=batch_size, progress=progress, executor=ex, factory=factory,
+                         reuse_from=reuse_from)  # fmt: skip
             base_runs = run_all(others, out_dir / "baseline", batch_size, ex, None, backend, address, progress)
         finally:
             ex.close()
