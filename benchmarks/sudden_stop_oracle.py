@@ -73,8 +73,8 @@ def main(argv: list[str]) -> None:
     world, agent_kw = parse_set(rest[:cut]), parse_set(rest[cut + 1 :])
     agent = active_inference.make(make_params("random", **world), **agent_kw)
     env = make_params(MODE, **world)
-    half_w, edge = 0.5 * env.ego_width_m, env.road_right_edge_y_m
-    lowest_y, highest_y = edge + half_w + 0.25, env.road_left_edge_y_m - half_w - 0.25  # no edge cost inside
+    half_w, edge_m = 0.5 * env.ego_width_m, agent.params.prefs.edge_margin_m  # no edge cost inside these
+    lowest_y, highest_y = env.road_right_edge_y_m + half_w + edge_m, env.road_left_edge_y_m - half_w - edge_m
     run = jax.jit(lambda k: rollout.episode(k, agent, env, keep_info=False))
     @jax.jit
     def step(xy, v, a, ped_xy):  # the world's kinematics, and its footprint distance (as ped_distance_m)
