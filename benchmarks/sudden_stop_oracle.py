@@ -15,6 +15,7 @@ come after N, agent parameters after ``--`` (as ``benchmarks/world_variants.py``
 
     python benchmarks/sudden_stop_oracle.py 20
     python benchmarks/sudden_stop_oracle.py 20 --ego-y -0.75   # stopped at the right edge instead
+    python benchmarks/sudden_stop_oracle.py 3,11,23            # these episodes only
     python benchmarks/sudden_stop_oracle.py 120 ego_point_mass=true -- lateral_primitive_share=0.16 \
         surge_until_settled=true ahead_absorbing=false
 """
@@ -64,7 +65,8 @@ def first_pass(xy_m, v_mps, ped_xy_m, env, step):
 
 
 def main(argv: list[str]) -> None:
-    n_episodes, rest = int(argv[0]), argv[1:]
+    first, rest = argv[0], argv[1:]  # N (the first N episodes) or a list "i,j,k"
+    episodes = [int(e) for e in first.split(",")] if "," in first else range(int(first))
     ego_y = None
     if "--ego-y" in rest:
         i = rest.index("--ego-y")
@@ -82,7 +84,7 @@ def main(argv: list[str]) -> None:
         return xy, v, geometry.point_box_distance(ped_xy, xy, scenario.ego_size(env))
 
     n_to = n_pass = 0
-    for i in range(n_episodes):
+    for i in episodes:
         ep = jax.tree.map(np.asarray, run(jax.random.PRNGKey(episode_seed(0, MODE, i))))
         last, s = np.where(ep.alive)[0][-1], ep.state
         if s.reached_goal[last] or s.collided[last]:

@@ -196,3 +196,33 @@ def test_a_pedestrian_halted_in_the_lane_is_passed_and_without_the_stand_off_rul
            for name, kw in (("default", {}), ("off", NO_STAND_OFF))}  # fmt: skip
     assert bool(out["default"]["passed"]) and not bool(out["default"]["collided"])
     assert bool(out["off"]["timed_out"])
+
+
+def _standing_rollout_y(settled, hp, vy=0.3):
+    """Lateral displacement over 2 s of three normal standing particles in view moving at ``vy`` in the filter."""
+    n = 3
+    mean = jnp.array([[12.0, 0.5, 0.0, vy]] * n)
+    bel = belief_lib.Belief(jnp.full(n, -jnp.log(n)), jnp.ones(n), mean, jnp.broadcast_to(jnp.eye(4), (n, 4, 4)),
+                            mean, jnp.zeros(n, bool), jnp.full(n, 1.5))  # fmt: skip
+    man = jnp.full(n, hypotheses.NORMAL, jnp.int32)
+    xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 20, hp, belief_lib.BeliefParams(),
+                                      make_params("sudden_stop"), jnp.ones(n, bool), jnp.array(settled))  # fmt: skip
+    return np.asarray(xy[:, -1, 1] - mean[:, 1])
+
+
+def test_a_settled_pedestrian_starts_to_cross_at_the_settled_rollout_hazard():
+    hp = hypotheses.HypothesisParams(rollout_hazard_per_s=100.0, settled_rollout_factor=0.0)
+    assert np.all(_standing_rollout_y(False, hp, vy=0.0) > 1.0)  # not settled: all start at once
+    np.testing.assert_allclose(_standing_rollout_y(True, hp, vy=0.0), 0.0, atol=1e-6)  # settled: none
+
+
+def test_with_standing_rollout_stands_a_settled_standing_particle_does_not_drift():
+    """A standing particle's filtered velocity (0.3 m/s, noise on a pedestrian who stands) is held over the
+    rollout by default (0.6 m in 2 s); with the option it relaxes to rest as the filter's standing model does
+    (about 0.3 m/s x 0.5 s)."""
+    hp = hypotheses.HypothesisParams(settled_rollout_factor=0.0, rollout_hazard_per_s=0.0)
+    stands = hypotheses.HypothesisParams(settled_rollout_factor=0.0, rollout_hazard_per_s=0.0,
+                                         standing_rollout_stands=True)  # fmt: skip
+    np.testing.assert_allclose(_standing_rollout_y(True, hp), 0.6, atol=1e-4)
+    np.testing.assert_allclose(_standing_rollout_y(True, stands), 0.15, atol=0.01)
+    np.testing.assert_allclose(_standing_rollout_y(False, stands), 0.15, atol=0.01)  # settled or not

@@ -378,3 +378,49 @@ def test_only_a_step_by_step_ahead_margin_pays_the_ego_for_leaving_it(absorbing)
         assert risk[1] > 0.9 * risk[0]
     else:
         assert risk[1] < 0.5 * risk[0]
+
+
+def test_the_lane_term_lapses_only_behind_a_pedestrian_standing_in_the_ego_lane():
+    """``lane_free_ahead_m``: a standing particle 10 m ahead in the ego lane frees the lane term for a car behind
+    it (and beside it), not once the car is past it, and not for a pedestrian standing beyond the lane line."""
+    prefs = efe.Preferences(lane_free_ahead_m=15.0, use_epistemic=False)
+    n_t = 8
+    ego = jnp.stack([jnp.array([0.0, 10.0, 20.0])[:, None] * jnp.ones((3, n_t)), jnp.full((3, n_t), 3.0)], -1)
+    stand = lambda y: jnp.broadcast_to(jnp.array([10.0, y]), (1, n_t, 2))
+    in_lane = efe.lane_blocked(ego, efe.pedestrian_features(stand(0.5), jnp.ones(1), prefs, ENV), prefs, ENV)
+    np.testing.assert_allclose(np.asarray(in_lane[:, -1]), [1.0, 1.0, 0.0])  # behind, beside, past (10 m on)
+    beyond = efe.lane_blocked(ego, efe.pedestrian_features(stand(2.5), jnp.ones(1), prefs, ENV), prefs, ENV)
+    np.testing.assert_array_equal(np.asarray(beyond), 0.0)
+    v, a = jnp.zeros_like(ego), jnp.zeros_like(ego)
+    peds = efe.pedestrian_features(stand(0.5), jnp.ones(1), prefs, ENV)
+    lane = np.asarray(efe.step_terms(ego, v, a, peds, prefs, ENV)["lane"][:, -1])
+    default = efe.Preferences(use_epistemic=False)
+    lane_default = np.asarray(efe.step_terms(ego, v, a, peds, default, ENV)["lane"][:, -1])
+    assert lane[0] == 0.0 and lane[2] == pytest.approx(lane_default[2]) and lane_default[0] == pytest.approx(4.5)
+
+
+@pytest.mark.parametrize("flat", [False, True])
+def test_a_flat_stand_off_makes_sliding_across_in_front_cost_no_more_than_staying(flat):
+    """The car stands 2 m behind a standing pedestrian, laterally overlapping it by 0.2 m (dy = 0.8 m of footprint
+    gap). With the blended ahead margin the stand-off grows as the car slides across in front (dy -> 0), so the
+    car stays; with ``standoff_flat`` it is the same across the pedestrian's path, and 0 once clear of it."""
+    prefs = efe.Preferences(ahead_absorbing=False, standoff_flat=flat)
+    ped_x, half_w = 0.5 * ENV.ego_length_m + 2.0, 0.5 * ENV.ego_width_m
+    stand_off = lambda dy: float(efe.soft_collision_split(0.0, 0.0, ped_x, half_w + dy, prefs, ENV, 0.0, 1.0)[1])
+    if flat:
+        assert stand_off(0.0) == pytest.approx(stand_off(0.7)) == pytest.approx((ENV.collision_dist_m + 4.0 - 2.0) / 4.0)
+    else:
+        assert stand_off(0.0) > stand_off(0.7) + 0.2
+    assert stand_off(ENV.collision_dist_m) == 0.0
+
+
+def test_the_crawl_profile_takes_the_ego_to_its_speed_and_holds_it():
+    a = planner.crawl_profile(jnp.array(0.0), 2.0, 40, ENV)
+    v = np.cumsum(np.asarray(a)) * ENV.dt_s
+    assert abs(v[-1] - 2.0) < 0.01 and v.max() < 2.01 and float(jnp.abs(a).max()) <= ENV.ego_accel_lon_max_mps2
+    pp = planner.PlannerParams(lateral_primitive_share=0.16, crawl_speed_mps=2.0)
+    lat = planner.lateral_primitives(0.0, 0.0, 40, ENV)
+    lon = jnp.broadcast_to(planner.primitive_levels_mps2(ENV)[:, None], (4, 40)).at[1].set(a)
+    out = np.asarray(planner.with_lateral_primitives(jnp.zeros((40, 40, 2)), 17, 16, lat, ENV, lon))
+    assert sum(np.allclose(out[i, :, 0], np.asarray(a)) for i in range(17, 33)) == 4  # once per lateral target
+    assert planner.n_lateral_primitives(pp) == 16

@@ -82,6 +82,16 @@ class Preferences:
                                    doc="with margin_speed_mps: True, the ahead margin's o_c absorbs as a collision does; "
                                        "False, it is priced step by step (a stand-off preference), only the speed's "
                                        "margin absorbing")
+    lane_free_ahead_m: float = ranged(0.0, 0.0, 100.0, static=True,
+                                      doc="the lane term lapses while a standing particle in the ego lane is at most this far "
+                                          "ahead of the footprint (and not yet passed); 0: never")
+    lane_free_behind_m: float = ranged(2.0, 0.0, 100.0, doc="with lane_free_ahead_m: how far behind the footprint's rear "
+                                                             "the pedestrian still counts as not passed")
+    standoff_flat: bool = ranged(False, static=True,
+                                 doc="with ahead_absorbing off: the stand-off is a ramp on the longitudinal gap alone, "
+                                     "flat across the pedestrian's path (fading over standoff_fade_m to the collision "
+                                     "distance), so that sliding out of the path in front costs no more than staying")
+    standoff_fade_m: float = ranged(0.25, 0.0, 10.0, open_lo=True, doc="with standoff_flat: the lateral fade")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
                                   doc="a pedestrian in view shows a hypothesis once it strays this far "
                                       "from the expected path")
@@ -217,7 +227,11 @@ def soft_collision_split(ego_x_m, ego_y_m, ped_x_m, ped_y_m, prefs: Preferences,
     """``soft_collision_pairs`` with the margin ``margin_m`` alone and with the ahead margin of ``standing``
     as well, from one distance: (o_c, o_c with the ahead margin), each broadcast."""
     dx, dy, dist = _footprint_gaps(ego_x_m, ego_y_m, ped_x_m, ped_y_m, env)
-    return _ramp(dist, margin_m, env), _ramp(dist, _ahead_margin(margin_m, dx, dy, standing, prefs, env), env)
+    oc = _ramp(dist, margin_m, env)
+    if prefs.standoff_flat:
+        across = jnp.clip((env.collision_dist_m - dy) / prefs.standoff_fade_m, 0.0, 1.0) * standing
+        return oc, jnp.maximum(oc, _ramp(dx, prefs.ahead_margin_m, env) * across)
+    return oc, _ramp(dist, _ahead_margin(margin_m, dx, dy, standing, prefs, env), env)
 
 
 def _footprint_gaps(ego_x_m, ego_y_m, ped_x_m, ped_y_m, env: EnvParams):
@@ -471,6 +485,22 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     return jnp.stack(p_nom), saving @ w, jnp.stack([p_vis[s] for s in vis_blocks]) if vis_blocks else None
 
 
+def lane_blocked(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvParams):
+    """P(a standing particle in the ego lane lies between ``lane_free_behind_m`` behind the footprint's rear and
+    ``lane_free_ahead_m`` ahead of its front), (M, T), at the collision steps. ego_xy_m (M, T, 2)."""
+    horizon = ego_xy_m.shape[1]
+    stride = prefs.ped_term_stride
+    standing = standing_blocks(peds.coll_y_m, stride, prefs.standing_speed_mps, env)  # (S, N)
+    in_lane = jnp.abs(peds.coll_y_m - prefs.lane_center_y_m) < 0.5 * env.lane_width_m
+    w = peds.weight * standing * in_lane  # (S, N)
+    ex = jnp.swapaxes(ego_xy_m[:, strided_steps(horizon, stride), 0], 0, 1)[..., None]  # (S, M, 1)
+    rel = peds.coll_x_m[:, None, :] - ex  # (S, M, N)
+    half_l = 0.5 * env.ego_length_m
+    between = (rel > -half_l - prefs.lane_free_behind_m) & (rel < half_l + prefs.lane_free_ahead_m)
+    blocked = jnp.clip(jnp.einsum("smn,sn->sm", between.astype(jnp.float32), w), 0.0, 1.0)
+    return blocks_to_steps(blocked, stride, horizon)
+
+
 def bernoulli_entropy(p):
     """H[Bernoulli(p)] in nats, safe at 0 and 1."""
     p = jnp.clip(p, 1e-7, 1.0 - 1e-7)
@@ -487,6 +517,8 @@ def step_terms(ego_xy_m, ego_v_mps, ego_a_mps2, peds: PedFeatures, prefs: Prefer
     returned as +H (it enters G with a minus sign).
     """
     terms = ego_terms(ego_xy_m, ego_v_mps, ego_a_mps2, prefs, env)
+    if prefs.lane_free_ahead_m > 0:
+        terms["lane"] = terms["lane"] * (1.0 - lane_blocked(ego_xy_m, peds, prefs, env))
     if prefs.use_collision and prefs.observation_aware:
         p_coll, p_vis, saving = observation_aware_probabilities(ego_xy_m, ego_v_mps, peds, prefs, env)
         terms["contingency"] = jnp.zeros_like(p_coll).at[:, 0].set(saving)  # its discounted sum, at step 0

@@ -38,6 +38,12 @@ class HypothesisParams:
     reverse_speed_mps: float = ranged(2.0, 0.0, 20.0, doc="speed of a Reverse when the particle stands still")
     rollout_hazard_per_s: float = ranged(0.05, 0.0, 100.0,
                                          doc="rate at which a standing normal particle starts to cross in a rollout")
+    settled_rollout_factor: float = ranged(1.0, 0.0, 1.0,
+                                           doc="rollout_hazard_per_s is multiplied by this once the pedestrian has settled "
+                                               "(belief.settle); 0.1 is the belief's settled_hazard_per_s / hazard_per_s")
+    standing_rollout_stands: bool = ranged(False, static=True,
+                                           doc="True: a normal standing particle's rollout relaxes to rest until its onset "
+                                               "(the filter's own standing model); False: it holds its filtered velocity")
     onset_window_s: float = ranged(0.0, 0.0, 100.0, doc="maneuver onset ~ U(0, window); 0: it starts now")
     moving_speed_mps: float = ranged(0.5, 0.0, 20.0, doc="a particle faster than this (laterally) is moving: it surges along its motion")
     seen_standing_surge: bool = ranged(False, static=True,
@@ -102,7 +108,8 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     maneuver at ``onset_s``.
     """
     n = belief.mean.shape[0]
-    wait_s = jax.random.exponential(key, (n,)) / jnp.maximum(hp.rollout_hazard_per_s, 1e-9)
+    hazard = hp.rollout_hazard_per_s * jnp.where(settled, hp.settled_rollout_factor, 1.0)
+    wait_s = jax.random.exponential(key, (n,)) / jnp.maximum(hazard, 1e-9)
     vy_now = belief.mean[:, 3]
     surge = surge_speed(vy_now, seen_now, hp, settled)
     rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
@@ -116,7 +123,8 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
         # standing particle start to cross at its crossing speed. The filter's "has just started" flags are
         # not used here: it spawns them at its hazard every step, and until they show motion they would
         # send a fifth of the particles of any standing pedestrian across the lane.
-        normal_speed = jnp.where(t_s >= wait_s, jnp.abs(belief.cross_speed_mps), vy_now)
+        before = jnp.where(~belief.crossing, 0.0, vy_now) if hp.standing_rollout_stands else vy_now
+        normal_speed = jnp.where(t_s >= wait_s, jnp.abs(belief.cross_speed_mps), before)
         held = jnp.where(started, 0.0, vy_now)  # freeze after onset, hold before
         speed = jnp.select(
             [maneuver == NORMAL, ~started, maneuver == SURGE, maneuver == REVERSE],

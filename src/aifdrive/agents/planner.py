@@ -42,6 +42,9 @@ class PlannerParams:
     lateral_primitive_share: float = ranged(0.0, 0.0, 0.5, static=True,
                                             doc="share of every sample set that steers to one of four lateral targets "
                                                 "(``lateral_primitives``) at a constant longitudinal acceleration; 0: none")
+    crawl_speed_mps: float = ranged(0.0, 0.0, 50.0, static=True,
+                                    doc="with lateral primitives: their second longitudinal level (the half brake) "
+                                        "tracks this speed instead; 0: the constant levels")
 
     def __post_init__(self):
         if config.is_concrete(self):
@@ -127,22 +130,22 @@ def with_primitives(cand, n: int, env: EnvParams):
     return cand.at[1 : 1 + n, :, 0].set(lon)
 
 
-def lateral_targets_m(env: EnvParams):
+def lateral_targets_m(env: EnvParams, inset_m=0.3):
     """The lateral primitives' targets (4,): the lowest y the footprint keeps 0.3 m inside the right road
     edge, the ego lane's centre, the lane line, and the highest y 0.3 m inside the left edge."""
     half_w = 0.5 * env.ego_width_m
     right = env.road_right_edge_y_m
-    return jnp.array([right + half_w + 0.3, right + 0.5 * env.lane_width_m, right + env.lane_width_m,
-                      env.road_left_edge_y_m - half_w - 0.3])  # fmt: skip
+    return jnp.array([right + half_w + inset_m, right + 0.5 * env.lane_width_m, right + env.lane_width_m,
+                      env.road_left_edge_y_m - half_w - inset_m])  # fmt: skip
 
 
-def lateral_primitives(y_m, vy_mps, horizon: int, env: EnvParams, gain_per_s2=2.0, damping_per_s=2.5):
+def lateral_primitives(y_m, vy_mps, horizon: int, env: EnvParams, gain_per_s2=2.0, damping_per_s=2.5, inset_m=0.3):
     """Lateral accelerations (4, T) that steer the ego from (y, vy) to each of ``lateral_targets_m``: a PD
     law (near critically damped) run open loop on the lateral motion alone, clipped to the ego's limits.
 
     Why: a pass round a pedestrian who stands in the lane is a shift of 2-4 m and then a drive, which the
     smooth noise around a standing plan almost never draws; these offer it at every step."""
-    targets = lateral_targets_m(env)
+    targets = lateral_targets_m(env, inset_m)
     a_max, vy_max, dt = env.ego_accel_lat_max_mps2, env.ego_lat_speed_max_mps, env.dt_s
 
     def body(carry, _):
@@ -155,13 +158,27 @@ def lateral_primitives(y_m, vy_mps, horizon: int, env: EnvParams, gain_per_s2=2.
     return a.T
 
 
-def with_lateral_primitives(cand, start: int, n: int, lateral_mps2, env: EnvParams):
+def crawl_profile(vx_mps, speed_mps: float, horizon: int, env: EnvParams, gain_per_s=2.0):
+    """Longitudinal accelerations (T,) that take the ego from vx to ``speed_mps`` and hold it (a P law run open loop)."""
+
+    def body(v, _):
+        a = jnp.clip(gain_per_s * (speed_mps - v), env.ego_accel_lon_min_mps2, env.ego_accel_lon_max_mps2)
+        return jnp.maximum(v + a * env.dt_s, 0.0), a
+
+    _, a = jax.lax.scan(body, vx_mps, None, length=horizon)
+    return a
+
+
+def with_lateral_primitives(cand, start: int, n: int, lateral_mps2, env: EnvParams, lon_mps2=None):
     """Give candidates start..start + n - 1 the lateral profiles ``lateral_mps2`` (L, T) at the 4 longitudinal
     levels of ``with_primitives``: candidate start + i takes level i mod 4 and profile (i // 4) mod L, so 16
     cover every pair of 4 targets. cand (M, T, 2)."""
     levels = primitive_levels_mps2(env)
     idx = jnp.arange(n)
-    lon = jnp.broadcast_to(levels[idx % 4][:, None], (n, cand.shape[1]))
+    if lon_mps2 is None:
+        lon = jnp.broadcast_to(levels[idx % 4][:, None], (n, cand.shape[1]))
+    else:
+        lon = lon_mps2[idx % 4]
     lat = lateral_mps2[(idx // 4) % lateral_mps2.shape[0]]
     return cand.at[start : start + n].set(jnp.stack([lon, lat], axis=-1))
 
@@ -171,7 +188,8 @@ def _sample(key, mean, std, pp: PlannerParams, env: EnvParams, lateral_mps2=None
     cand = mean[None] + std[None] * noise.at[0].set(0.0)  # keep the current mean among the candidates
     cand = with_primitives(cand, n_primitives(pp), env)
     if lateral_mps2 is not None:
-        cand = with_lateral_primitives(cand, 1 + n_primitives(pp), n_lateral_primitives(pp), lateral_mps2, env)
+        lat, lon = lateral_mps2 if isinstance(lateral_mps2, tuple) else (lateral_mps2, None)
+        cand = with_lateral_primitives(cand, 1 + n_primitives(pp), n_lateral_primitives(pp), lat, env, lon)
     return clip_action(cand, env)
 
 
@@ -224,7 +242,11 @@ def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp
 
     Returns (PlanResult, the plan's discounted terms dict of (), planned ego xy (T, 2))."""
     cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env, seen_now, expected)
-    lateral = lateral_primitives(ego_xy_m[1], ego_v_mps[1], pp.horizon, env) if n_lateral_primitives(pp) else None
+    inset = prefs.edge_margin_m + 0.05  # just inside the edge cost
+    lateral = lateral_primitives(ego_xy_m[1], ego_v_mps[1], pp.horizon, env, inset_m=inset) if n_lateral_primitives(pp) else None
+    if lateral is not None and pp.crawl_speed_mps > 0:
+        levels = jnp.broadcast_to(primitive_levels_mps2(env)[:, None], (4, pp.horizon))
+        lateral = (lateral, levels.at[1].set(crawl_profile(ego_v_mps[0], pp.crawl_speed_mps, pp.horizon, env)))
     res = plan(key, shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env, lateral)
     _, terms = cost_fn(res.actions_mps2[None])
     planned_xy, _, _ = rollout_ego(ego_xy_m, ego_v_mps, res.actions_mps2[None], env)
