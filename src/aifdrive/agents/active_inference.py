@@ -79,9 +79,8 @@ def act(key, state: AIFState, obs, params: AIFParams):
     # B'_t: the planner's temporary copy with injected maneuvers; the belief itself is untouched
     maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], params.hyp)
     seen_now = scenario.visible(ego_xy, bel.mean[:, :2], env)
-    settled = belief_lib.settled(standing_s, params.belief)
     ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env,
-                                          seen_now, settled)  # fmt: skip
+                                          seen_now, belief_lib.settled(standing_s, params.belief))  # fmt: skip
     ped_weight = jnp.exp(bel.log_w) * bel.z
     res, terms, planned_xy = planner.plan_step(
         k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env, seen_now,
