@@ -216,7 +216,7 @@ def test_a_settled_pedestrian_starts_to_cross_at_the_settled_rollout_hazard():
     np.testing.assert_allclose(_standing_rollout_y(True, hp, vy=0.0), 0.0, atol=1e-6)  # settled: none
 
 
-def test_with_standing_rollout_stands_a_settled_standing_particle_does_not_drift():
+def test_with_standing_rollout_stands_a_standing_particle_does_not_drift():
     """A standing particle's filtered velocity (0.3 m/s, noise on a pedestrian who stands) is held over the
     rollout by default (0.6 m in 2 s); with the option it relaxes to rest as the filter's standing model does
     (about 0.3 m/s x 0.5 s)."""
