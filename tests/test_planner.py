@@ -348,7 +348,7 @@ def test_the_lateral_primitives_fill_their_slots_with_every_target_at_every_long
     assert planner.n_lateral_primitives(planner.PlannerParams()) == 0  # off by default
     lat = jnp.arange(4.0)[:, None] * jnp.ones((4, 10))  # profile i is the constant i
     cand = jnp.full((40, 10, 2), 9.0)
-    out = np.asarray(planner.with_lateral_primitives(cand, 17, 16, lat, ENV))
+    out = np.asarray(planner.with_lateral_primitives(cand, 17, 16, lat, planner.primitive_lon_profiles(0.0, planner.PlannerParams(horizon=10), ENV)))
     np.testing.assert_array_equal(out[:17], 9.0)
     np.testing.assert_array_equal(out[33:], 9.0)
     pairs = {(round(float(out[i, 0, 0]), 4), float(out[i, 0, 1])) for i in range(17, 33)}
@@ -419,8 +419,9 @@ def test_the_crawl_profile_takes_the_ego_to_its_speed_and_holds_it():
     v = np.cumsum(np.asarray(a)) * ENV.dt_s
     assert abs(v[-1] - 2.0) < 0.01 and v.max() < 2.01 and float(jnp.abs(a).max()) <= ENV.ego_accel_lon_max_mps2
     pp = planner.PlannerParams(lateral_primitive_share=0.16, crawl_speed_mps=2.0)
-    lat = planner.lateral_primitives(0.0, 0.0, 40, ENV)
-    lon = jnp.broadcast_to(planner.primitive_levels_mps2(ENV)[:, None], (4, 40)).at[1].set(a)
-    out = np.asarray(planner.with_lateral_primitives(jnp.zeros((40, 40, 2)), 17, 16, lat, ENV, lon))
-    assert sum(np.allclose(out[i, :, 0], np.asarray(a)) for i in range(17, 33)) == 4  # once per lateral target
-    assert planner.n_lateral_primitives(pp) == 16
+    lon = np.asarray(planner.primitive_lon_profiles(jnp.array(0.0), pp, ENV))
+    np.testing.assert_array_equal(lon[1], np.asarray(a))  # the half brake's slot
+    levels = np.linspace(ENV.ego_accel_lon_min_mps2, ENV.ego_accel_lon_max_mps2, 4)
+    np.testing.assert_allclose(lon[[0, 2, 3]], np.broadcast_to(levels[[0, 2, 3], None], (3, 40)), atol=1e-6)
+    off = np.asarray(planner.primitive_lon_profiles(jnp.array(0.0), planner.PlannerParams(), ENV))
+    np.testing.assert_allclose(off, np.broadcast_to(levels[:, None], (4, 40)), atol=1e-6)

@@ -131,8 +131,8 @@ def with_primitives(cand, n: int, env: EnvParams):
 
 
 def lateral_targets_m(env: EnvParams, inset_m=0.3):
-    """The lateral primitives' targets (4,): the lowest y the footprint keeps 0.3 m inside the right road
-    edge, the ego lane's centre, the lane line, and the highest y 0.3 m inside the left edge."""
+    """The lateral primitives' targets (4,): the lowest y the footprint keeps ``inset_m`` inside the right road
+    edge, the ego lane's centre, the lane line, and the highest y ``inset_m`` inside the left edge."""
     half_w = 0.5 * env.ego_width_m
     right = env.road_right_edge_y_m
     return jnp.array([right + half_w + inset_m, right + 0.5 * env.lane_width_m, right + env.lane_width_m,
@@ -169,38 +169,43 @@ def crawl_profile(vx_mps, speed_mps: float, horizon: int, env: EnvParams, gain_p
     return a
 
 
-def with_lateral_primitives(cand, start: int, n: int, lateral_mps2, env: EnvParams, lon_mps2=None):
+def primitive_lon_profiles(vx_mps, pp: PlannerParams, env: EnvParams):
+    """The lateral primitives' 4 longitudinal profiles (4, T): the constant levels of ``with_primitives``, the
+    second (the half brake) replaced by ``crawl_profile`` when ``crawl_speed_mps`` > 0."""
+    levels = jnp.broadcast_to(primitive_levels_mps2(env)[:, None], (4, pp.horizon))
+    if pp.crawl_speed_mps > 0:
+        levels = levels.at[1].set(crawl_profile(vx_mps, pp.crawl_speed_mps, pp.horizon, env))
+    return levels
+
+
+def with_lateral_primitives(cand, start: int, n: int, lateral_mps2, lon_mps2):
     """Give candidates start..start + n - 1 the lateral profiles ``lateral_mps2`` (L, T) at the 4 longitudinal
-    levels of ``with_primitives``: candidate start + i takes level i mod 4 and profile (i // 4) mod L, so 16
-    cover every pair of 4 targets. cand (M, T, 2)."""
-    levels = primitive_levels_mps2(env)
+    profiles ``lon_mps2`` (4, T) (``primitive_lon_profiles``): candidate start + i takes longitudinal profile
+    i mod 4 and lateral profile (i // 4) mod L, so 16 cover every pair of 4 targets. cand (M, T, 2)."""
     idx = jnp.arange(n)
-    if lon_mps2 is None:
-        lon = jnp.broadcast_to(levels[idx % 4][:, None], (n, cand.shape[1]))
-    else:
-        lon = lon_mps2[idx % 4]
+    lon = lon_mps2[idx % 4]
     lat = lateral_mps2[(idx // 4) % lateral_mps2.shape[0]]
     return cand.at[start : start + n].set(jnp.stack([lon, lat], axis=-1))
 
 
-def _sample(key, mean, std, pp: PlannerParams, env: EnvParams, lateral_mps2=None):
+def _sample(key, mean, std, pp: PlannerParams, env: EnvParams, primitives_mps2=None):
     noise = smooth_noise(key, pp.n_policies, pp.horizon, pp.knot_every)
     cand = mean[None] + std[None] * noise.at[0].set(0.0)  # keep the current mean among the candidates
     cand = with_primitives(cand, n_primitives(pp), env)
-    if lateral_mps2 is not None:
-        lat, lon = lateral_mps2 if isinstance(lateral_mps2, tuple) else (lateral_mps2, None)
-        cand = with_lateral_primitives(cand, 1 + n_primitives(pp), n_lateral_primitives(pp), lat, env, lon)
+    if primitives_mps2 is not None:
+        cand = with_lateral_primitives(cand, 1 + n_primitives(pp), n_lateral_primitives(pp), *primitives_mps2)
     return clip_action(cand, env)
 
 
-def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams, lateral_mps2=None) -> PlanResult:
-    """One planning step. mean (T, 2) warm start; cost_fn(actions (M, T, 2)) -> G (M,); lateral_mps2 (4, T)
-    the lateral primitives (``lateral_primitives``; used when ``lateral_primitive_share`` > 0)."""
+def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams, primitives_mps2=None) -> PlanResult:
+    """One planning step. mean (T, 2) warm start; cost_fn(actions (M, T, 2)) -> G (M,); primitives_mps2 the
+    lateral primitives' (lateral (4, T), longitudinal (4, T)) profiles (``lateral_primitives``,
+    ``primitive_lon_profiles``; used when ``lateral_primitive_share`` > 0)."""
     std = initial_std(pp)
 
     def cem_iter(carry, k):
         mean, std = carry
-        cand = _sample(k, mean, std, pp, env, lateral_mps2)
+        cand = _sample(k, mean, std, pp, env, primitives_mps2)
         cost = cost_fn(cand)
         _, idx = jax.lax.top_k(-cost, pp.n_elites)
         elites = cand[idx]
@@ -212,7 +217,7 @@ def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams, lateral_mps
     # K iterations in all: K - 1 CEM refits, then the MPPI average over the K-th sample set
     keys = jax.random.split(key, max(pp.cem_iters, 1))
     (mean, std), _ = jax.lax.scan(cem_iter, (mean_mps2, std), keys[:-1])
-    cand = _sample(keys[-1], mean, std, pp, env, lateral_mps2)
+    cand = _sample(keys[-1], mean, std, pp, env, primitives_mps2)
     cost = cost_fn(cand)
     w = jax.nn.softmax(-(cost - cost.min()) / pp.temperature)
     actions = clip_action(jnp.einsum("m,mtc->tc", w, cand), env)
@@ -242,12 +247,12 @@ def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp
 
     Returns (PlanResult, the plan's discounted terms dict of (), planned ego xy (T, 2))."""
     cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env, seen_now, expected)
-    inset = prefs.edge_margin_m + 0.05  # just inside the edge cost
-    lateral = lateral_primitives(ego_xy_m[1], ego_v_mps[1], pp.horizon, env, inset_m=inset) if n_lateral_primitives(pp) else None
-    if lateral is not None and pp.crawl_speed_mps > 0:
-        levels = jnp.broadcast_to(primitive_levels_mps2(env)[:, None], (4, pp.horizon))
-        lateral = (lateral, levels.at[1].set(crawl_profile(ego_v_mps[0], pp.crawl_speed_mps, pp.horizon, env)))
-    res = plan(key, shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env, lateral)
+    primitives = None
+    if n_lateral_primitives(pp):
+        inset = prefs.edge_margin_m + 0.05  # the road limits just inside the edge cost
+        primitives = (lateral_primitives(ego_xy_m[1], ego_v_mps[1], pp.horizon, env, inset_m=inset),
+                      primitive_lon_profiles(ego_v_mps[0], pp, env))  # fmt: skip
+    res = plan(key, shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env, primitives)
     _, terms = cost_fn(res.actions_mps2[None])
     planned_xy, _, _ = rollout_ego(ego_xy_m, ego_v_mps, res.actions_mps2[None], env)
     return res, {k: v[0] for k, v in terms.items()}, planned_xy[0]
