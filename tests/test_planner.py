@@ -348,7 +348,8 @@ def test_the_lateral_primitives_fill_their_slots_with_every_target_at_every_long
     assert planner.n_lateral_primitives(planner.PlannerParams()) == 0  # off by default
     lat = jnp.arange(4.0)[:, None] * jnp.ones((4, 10))  # profile i is the constant i
     cand = jnp.full((40, 10, 2), 9.0)
-    out = np.asarray(planner.with_lateral_primitives(cand, 17, 16, lat, planner.primitive_lon_profiles(0.0, planner.PlannerParams(horizon=10), ENV)))
+    lon = planner.primitive_lon_profiles(0.0, planner.PlannerParams(horizon=10), ENV)
+    out = np.asarray(planner.with_lateral_primitives(cand, 17, 16, lat, lon))
     np.testing.assert_array_equal(out[:17], 9.0)
     np.testing.assert_array_equal(out[33:], 9.0)
     pairs = {(round(float(out[i, 0, 0]), 4), float(out[i, 0, 1])) for i in range(17, 33)}
@@ -408,7 +409,8 @@ def test_a_flat_stand_off_makes_sliding_across_in_front_cost_no_more_than_stayin
     ped_x, half_w = 0.5 * ENV.ego_length_m + 2.0, 0.5 * ENV.ego_width_m
     stand_off = lambda dy: float(efe.soft_collision_split(0.0, 0.0, ped_x, half_w + dy, prefs, ENV, 0.0, 1.0)[1])
     if flat:
-        assert stand_off(0.0) == pytest.approx(stand_off(0.7)) == pytest.approx((ENV.collision_dist_m + 4.0 - 2.0) / 4.0)
+        expected = (ENV.collision_dist_m + 4.0 - 2.0) / 4.0
+        assert stand_off(0.0) == pytest.approx(stand_off(0.7)) == pytest.approx(expected)
     else:
         assert stand_off(0.0) > stand_off(0.7) + 0.2
     assert stand_off(ENV.collision_dist_m) == 0.0

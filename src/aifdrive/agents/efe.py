@@ -83,10 +83,11 @@ class Preferences:
                                        "False, it is priced step by step (a stand-off preference), only the speed's "
                                        "margin absorbing")
     lane_free_ahead_m: float = ranged(0.0, 0.0, 100.0, static=True,
-                                      doc="the lane term lapses while a standing particle in the ego lane is at most this far "
-                                          "ahead of the footprint (and not yet passed); 0: never")
-    lane_free_behind_m: float = ranged(2.0, 0.0, 100.0, doc="with lane_free_ahead_m: how far behind the footprint's rear "
-                                                             "the pedestrian still counts as not passed")
+                                      doc="the lane term lapses while a standing particle in the ego lane is at most "
+                                          "this far ahead of the footprint (and not yet passed); 0: never")
+    lane_free_behind_m: float = ranged(2.0, 0.0, 100.0,
+                                       doc="with lane_free_ahead_m: how far behind the footprint's rear the pedestrian "
+                                           "still counts as not passed")
     standoff_flat: bool = ranged(False, static=True,
                                  doc="with ahead_absorbing off: the stand-off is a ramp on the longitudinal gap alone, "
                                      "flat across the pedestrian's path (fading over standoff_fade_m to the collision "

@@ -39,11 +39,13 @@ class HypothesisParams:
     rollout_hazard_per_s: float = ranged(0.05, 0.0, 100.0,
                                          doc="rate at which a standing normal particle starts to cross in a rollout")
     settled_rollout_factor: float = ranged(1.0, 0.0, 1.0,
-                                           doc="rollout_hazard_per_s is multiplied by this once the pedestrian has settled "
-                                               "(belief.settle); 0.1 is the belief's settled_hazard_per_s / hazard_per_s")
+                                           doc="rollout_hazard_per_s is multiplied by this once the pedestrian has "
+                                               "settled (belief.settle); 0.1 is the belief's settled_hazard_per_s / "
+                                               "hazard_per_s")
     standing_rollout_stands: bool = ranged(False, static=True,
-                                           doc="True: a normal standing particle's rollout relaxes to rest until its onset "
-                                               "(the filter's own standing model); False: it holds its filtered velocity")
+                                           doc="True: a normal standing particle's rollout relaxes to rest until its "
+                                               "onset (the filter's own standing model); False: it holds its filtered "
+                                               "velocity")
     onset_window_s: float = ranged(0.0, 0.0, 100.0, doc="maneuver onset ~ U(0, window); 0: it starts now")
     moving_speed_mps: float = ranged(0.5, 0.0, 20.0, doc="a particle faster than this (laterally) is moving: it surges along its motion")
     seen_standing_surge: bool = ranged(False, static=True,

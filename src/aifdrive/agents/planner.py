@@ -159,7 +159,8 @@ def lateral_primitives(y_m, vy_mps, horizon: int, env: EnvParams, gain_per_s2=2.
 
 
 def crawl_profile(vx_mps, speed_mps: float, horizon: int, env: EnvParams, gain_per_s=2.0):
-    """Longitudinal accelerations (T,) that take the ego from vx to ``speed_mps`` and hold it (a P law run open loop)."""
+    """Longitudinal accelerations (T,) that take the ego from vx to ``speed_mps`` and hold it (a P law run open
+    loop)."""
 
     def body(v, _):
         a = jnp.clip(gain_per_s * (speed_mps - v), env.ego_accel_lon_min_mps2, env.ego_accel_lon_max_mps2)
