@@ -48,7 +48,7 @@ class Preferences:
     lane_std_m: float = ranged(1.0, 0.0, 10.0, open_lo=True)
     accel_lon_std_mps2: float = ranged(3.0, 0.0, 50.0, open_lo=True, doc="comfort")
     accel_lat_std_mps2: float = ranged(1.5, 0.0, 50.0, open_lo=True, doc="comfort")
-    edge_margin_m: float = ranged(0.25, 0.0, 5.0, doc="footprint closer than this to a road edge counts as leaving it")
+    edge_margin_m: float = ranged(0.05, 0.0, 5.0, doc="footprint closer than this to a road edge counts as leaving it")
     edge_log_prob: float = ranged(-10.0, -1e6, 0.0, doc="log P_d(at the road edge)")
     collision_log_prob: float = ranged(-100.0, -1e6, 0.0, doc="log P_d(o_c = 1)")
     safety_margin_m: float = ranged(1.0, 0.0, 10.0, doc="soft collision ramps from 0 at collision_dist+margin to 1 at collision_dist")
@@ -78,17 +78,17 @@ class Preferences:
                                        doc="with margin_speed_mps: a particle whose rollout moves across slower than this "
                                            "over a collision block stands (the ahead margin applies to it); "
                                            "as HypothesisParams.moving_speed_mps")
-    ahead_absorbing: bool = ranged(True, static=True,
+    ahead_absorbing: bool = ranged(False, static=True,
                                    doc="with margin_speed_mps: True, the ahead margin's o_c absorbs as a collision does; "
                                        "False, it is priced step by step (a stand-off preference), only the speed's "
                                        "margin absorbing")
-    lane_free_ahead_m: float = ranged(0.0, 0.0, 100.0, static=True,
+    lane_free_ahead_m: float = ranged(15.0, 0.0, 100.0, static=True,
                                       doc="the lane term lapses while a standing particle in the ego lane is at most "
                                           "this far ahead of the footprint (and not yet passed); 0: never")
     lane_free_behind_m: float = ranged(2.0, 0.0, 100.0,
                                        doc="with lane_free_ahead_m: how far behind the footprint's rear the pedestrian "
                                            "still counts as not passed")
-    standoff_flat: bool = ranged(False, static=True,
+    standoff_flat: bool = ranged(True, static=True,
                                  doc="with ahead_absorbing off: the stand-off is a ramp on the longitudinal gap alone, "
                                      "flat across the pedestrian's path (fading over standoff_fade_m to the collision "
                                      "distance), so that sliding out of the path in front costs no more than staying")

@@ -38,11 +38,11 @@ class HypothesisParams:
     reverse_speed_mps: float = ranged(2.0, 0.0, 20.0, doc="speed of a Reverse when the particle stands still")
     rollout_hazard_per_s: float = ranged(0.05, 0.0, 100.0,
                                          doc="rate at which a standing normal particle starts to cross in a rollout")
-    settled_rollout_factor: float = ranged(1.0, 0.0, 1.0,
+    settled_rollout_factor: float = ranged(0.1, 0.0, 1.0,
                                            doc="rollout_hazard_per_s is multiplied by this once the pedestrian has "
                                                "settled (belief.settle); 0.1 is the belief's settled_hazard_per_s / "
                                                "hazard_per_s")
-    standing_rollout_stands: bool = ranged(False, static=True,
+    standing_rollout_stands: bool = ranged(True, static=True,
                                            doc="True: a normal standing particle's rollout relaxes to rest until its "
                                                "onset (the filter's own standing model); False: it holds its filtered "
                                                "velocity")
@@ -50,7 +50,7 @@ class HypothesisParams:
     moving_speed_mps: float = ranged(0.5, 0.0, 20.0, doc="a particle faster than this (laterally) is moving: it surges along its motion")
     seen_standing_surge: bool = ranged(False, static=True,
                                        doc="True: a standing particle the ego sees now may also dart out now (else it freezes)")
-    surge_until_settled: bool = ranged(False, static=True,
+    surge_until_settled: bool = ranged(True, static=True,
                                        doc="True: a standing particle in view may still dart out now until the "
                                            "pedestrian has settled (belief.settle); then its Surge freezes")
     settled_reverse: bool = ranged(False, static=True,

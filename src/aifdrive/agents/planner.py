@@ -39,10 +39,10 @@ class PlannerParams:
     cem_smoothing: float = ranged(0.2, 0.0, 1.0, doc="share of the old mean/std kept at each refit")
     primitive_share: float = ranged(0.16, 0.0, 0.5, static=True,
                                     doc="share of every sample set given a constant longitudinal acceleration (brake .. throttle)")
-    lateral_primitive_share: float = ranged(0.0, 0.0, 0.5, static=True,
+    lateral_primitive_share: float = ranged(0.16, 0.0, 0.5, static=True,
                                             doc="share of every sample set that steers to one of four lateral targets "
                                                 "(``lateral_primitives``) at a constant longitudinal acceleration; 0: none")
-    crawl_speed_mps: float = ranged(0.0, 0.0, 50.0, static=True,
+    crawl_speed_mps: float = ranged(2.0, 0.0, 50.0, static=True,
                                     doc="with lateral primitives: their second longitudinal level (the half brake) "
                                         "tracks this speed instead; 0: the constant levels")
 
