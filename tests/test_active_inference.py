@@ -98,7 +98,7 @@ def test_with_surge_until_settled_a_standing_pedestrian_in_view_may_dart_out_unt
     until = hypotheses.HypothesisParams(surge_until_settled=True)
     np.testing.assert_allclose(np.asarray(hypotheses.surge_speed(vy, seen, until, settled=False)), [8.0, 8.0])
     np.testing.assert_allclose(np.asarray(hypotheses.surge_speed(vy, seen, until, settled=True)), [0.0, 8.0])
-    at_once = hypotheses.HypothesisParams()  # the default: it freezes as soon as it is seen standing
+    at_once = hypotheses.HypothesisParams(surge_until_settled=False)  # it freezes as soon as it is seen standing
     np.testing.assert_allclose(np.asarray(hypotheses.surge_speed(vy, seen, at_once, settled=False)), [0.0, 8.0])
 
 
@@ -172,14 +172,16 @@ def test_zero_presence_belief_is_less_cautious(empty_road_speeds):
 
 def test_the_turning_back_run_that_waited_behind_the_truck_corner_passes():
     """Turning-back episode 1 of ``evaluate --seed 0``: the pedestrian walks back behind the truck's far corner.
-    Open loop, the agent stopped short of it and waited out the run (every forward move met the imagined
-    dart-out); observation-aware, it moves on, since a dart-out would be seen in time to brake for."""
-    env = make_params("turning_back")
+    The paper's open-loop planner (``OPEN_LOOP``), with the heading-limited ego, stopped short of it and waited
+    out the run (every forward move met the imagined dart-out); the agent moves on, since a dart-out would be
+    seen in time to brake for."""
     key = jax.random.PRNGKey(spec.episode_seed(0, "turning_back", 1))
-    out = {oa: jax.jit(lambda k, oa=oa: rollout.outcome(k, active_inference.make(make_params("random"), observation_aware=oa), env))(key)
-           for oa in (True, False)}  # fmt: skip
-    assert bool(out[True]["passed"]) and not bool(out[True]["collided"])
-    assert bool(out[False]["timed_out"])
+    agent = active_inference.make(make_params("random"))
+    passes = jax.jit(lambda k: rollout.outcome(k, agent, make_params("turning_back")))(key)
+    assert bool(passes["passed"]) and not bool(passes["collided"])
+    open_loop = active_inference.make(make_params("random", ego_point_mass=False), **active_inference.OPEN_LOOP)
+    waits = jax.jit(lambda k: rollout.outcome(k, open_loop, make_params("turning_back", ego_point_mass=False)))(key)
+    assert bool(waits["timed_out"])
 
 
 # the rules against waiting behind a pedestrian who stands in the lane, off (docs/model.md, "Against waiting")
@@ -217,12 +219,12 @@ def test_a_settled_pedestrian_starts_to_cross_at_the_settled_rollout_hazard():
 
 
 def test_with_standing_rollout_stands_a_standing_particle_does_not_drift():
-    """A standing particle's filtered velocity (0.3 m/s, noise on a pedestrian who stands) is held over the
-    rollout by default (0.6 m in 2 s); with the option it relaxes to rest as the filter's standing model does
-    (about 0.3 m/s x 0.5 s)."""
-    hp = hypotheses.HypothesisParams(settled_rollout_factor=0.0, rollout_hazard_per_s=0.0)
-    stands = hypotheses.HypothesisParams(settled_rollout_factor=0.0, rollout_hazard_per_s=0.0,
-                                         standing_rollout_stands=True)  # fmt: skip
+    """A standing particle's filtered velocity (0.3 m/s, noise on a pedestrian who stands) relaxes to rest over
+    the rollout (about 0.3 m/s x 0.5 s), as the filter's standing model does; with the option off it is held
+    (0.6 m in 2 s)."""
+    hp = hypotheses.HypothesisParams(settled_rollout_factor=0.0, rollout_hazard_per_s=0.0,
+                                     standing_rollout_stands=False)  # fmt: skip
+    stands = hypotheses.HypothesisParams(settled_rollout_factor=0.0, rollout_hazard_per_s=0.0)
     np.testing.assert_allclose(_standing_rollout_y(True, hp), 0.6, atol=1e-4)
     np.testing.assert_allclose(_standing_rollout_y(True, stands), 0.15, atol=0.01)
     np.testing.assert_allclose(_standing_rollout_y(False, stands), 0.15, atol=0.01)  # settled or not

@@ -88,7 +88,7 @@ def test_collision_term_counts_only_present_pedestrians():
 
 @pytest.mark.parametrize("term", efe.TERMS)
 def test_each_switch_turns_its_term_off(term):
-    xy, v, a = _one_candidate(speed_mps=4.0, y_m=4.2)  # slow, off-lane, at the left edge
+    xy, v, a = _one_candidate(speed_mps=4.0, y_m=4.3)  # slow, off-lane, at the left edge
     a = a + 1.0
     ped = jnp.stack([jnp.full((10,), 6.0), jnp.linspace(-4.0, 3.0, 10)], -1)[None].repeat(2, 0)
     if term == "contingency":  # a hidden pedestrian standing in the lane ahead, seen in time to brake for
@@ -217,8 +217,9 @@ def test_plan_step_brakes_for_a_pedestrian_ahead_and_explains_the_plan(plan_step
 
 
 def test_observation_aware_off_is_the_open_loop_planner_bit_for_bit():
-    """observation_aware=False with the settle rule off is the paper's open-loop algorithm: the actions of the
-    planner before the observation-aware term existed (tests/data/open_loop_actions.npz, 40 steps of a
+    """``active_inference.OPEN_LOOP`` (observation_aware=False, the settle rule and the passing options off) with
+    the heading-limited ego is the paper's open-loop algorithm: the actions of the planner before the
+    observation-aware term existed (tests/data/open_loop_actions.npz, 40 steps of a
     sudden-stop episode, the observations fed from the file).
 
     XLA's CPU code differs in the last bits between CPU families (up to 9e-6 m/s^2 here), so the file holds
@@ -226,7 +227,7 @@ def test_observation_aware_off_is_the_open_loop_planner_bit_for_bit():
     revision 3a94d1f on an AMD EPYC, a planner that passed this test bit for bit against the first). The
     actions must equal one of them bit for bit; on a CPU family with neither, they must agree to 1e-4."""
     ref = np.load(Path(__file__).parent / "data" / "open_loop_actions.npz")
-    agent = active_inference.make(make_params("random"), observation_aware=False, settle_s=0.0)
+    agent = active_inference.make(make_params("random", ego_point_mass=False), **active_inference.OPEN_LOOP)
     act = jax.jit(agent.act)
     key = jax.random.PRNGKey(7)
     st = agent.init(key, agent.params)
@@ -345,10 +346,10 @@ def test_lateral_primitives_steer_the_point_mass_ego_to_each_target():
 def test_the_lateral_primitives_fill_their_slots_with_every_target_at_every_longitudinal_level():
     pp = planner.PlannerParams(lateral_primitive_share=0.16)
     assert planner.n_primitives(pp) == 16 and planner.n_lateral_primitives(pp) == 16
-    assert planner.n_lateral_primitives(planner.PlannerParams()) == 0  # off by default
+    assert planner.n_lateral_primitives(planner.PlannerParams(lateral_primitive_share=0.0)) == 0
     lat = jnp.arange(4.0)[:, None] * jnp.ones((4, 10))  # profile i is the constant i
     cand = jnp.full((40, 10, 2), 9.0)
-    lon = planner.primitive_lon_profiles(0.0, planner.PlannerParams(horizon=10), ENV)
+    lon = planner.primitive_lon_profiles(0.0, planner.PlannerParams(horizon=10, crawl_speed_mps=0.0), ENV)
     out = np.asarray(planner.with_lateral_primitives(cand, 17, 16, lat, lon))
     np.testing.assert_array_equal(out[:17], 9.0)
     np.testing.assert_array_equal(out[33:], 9.0)
@@ -395,9 +396,9 @@ def test_the_lane_term_lapses_only_behind_a_pedestrian_standing_in_the_ego_lane(
     v, a = jnp.zeros_like(ego), jnp.zeros_like(ego)
     peds = efe.pedestrian_features(stand(0.5), jnp.ones(1), prefs, ENV)
     lane = np.asarray(efe.step_terms(ego, v, a, peds, prefs, ENV)["lane"][:, -1])
-    default = efe.Preferences(use_epistemic=False)
-    lane_default = np.asarray(efe.step_terms(ego, v, a, peds, default, ENV)["lane"][:, -1])
-    assert lane[0] == 0.0 and lane[2] == pytest.approx(lane_default[2]) and lane_default[0] == pytest.approx(4.5)
+    never = efe.Preferences(lane_free_ahead_m=0.0, use_epistemic=False)
+    lane_never = np.asarray(efe.step_terms(ego, v, a, peds, never, ENV)["lane"][:, -1])
+    assert lane[0] == 0.0 and lane[2] == pytest.approx(lane_never[2]) and lane_never[0] == pytest.approx(4.5)
 
 
 @pytest.mark.parametrize("flat", [False, True])
@@ -425,5 +426,5 @@ def test_the_crawl_profile_takes_the_ego_to_its_speed_and_holds_it():
     np.testing.assert_array_equal(lon[1], np.asarray(a))  # the half brake's slot
     levels = np.linspace(ENV.ego_accel_lon_min_mps2, ENV.ego_accel_lon_max_mps2, 4)
     np.testing.assert_allclose(lon[[0, 2, 3]], np.broadcast_to(levels[[0, 2, 3], None], (3, 40)), atol=1e-6)
-    off = np.asarray(planner.primitive_lon_profiles(jnp.array(0.0), planner.PlannerParams(), ENV))
+    off = np.asarray(planner.primitive_lon_profiles(jnp.array(0.0), planner.PlannerParams(crawl_speed_mps=0.0), ENV))
     np.testing.assert_allclose(off, np.broadcast_to(levels[:, None], (4, 40)), atol=1e-6)
