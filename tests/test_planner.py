@@ -138,6 +138,28 @@ def test_collision_probability_is_the_same_slab_by_slab_and_whole(monkeypatch):
     assert whole.shape == (7, 30) and float(whole.max()) > 0 and bool(jnp.all(jnp.diff(whole, axis=0) >= 0))
 
 
+def test_candidates_scored_in_chunks_get_the_same_g_and_terms_as_scored_whole(monkeypatch):
+    """More than CANDIDATE_CHUNK candidates are scored in chunks (the last one padded): the same G and terms,
+    to float rounding, as one evaluation of them all."""
+    k = jax.random.split(jax.random.PRNGKey(3), 4)
+    acts = jax.random.normal(k[0], (23, 16, 2)) * jnp.array([2.0, 1.0])
+    ped_x = 8.0 + jax.random.normal(k[1], (30, 16))
+    ped = jnp.stack([ped_x, jax.random.uniform(k[2], (30, 16), minval=-2, maxval=3)], -1)
+    seen = jax.random.bernoulli(k[3], 0.5, (30,))
+
+    def score(actions):  # a fresh cost function each call, so that nothing is reused from an earlier trace
+        return planner.plan_costs(jnp.array([-5.0, 0.0]), jnp.array([6.0, 0.0]), ped, jnp.full(30, 1 / 30),
+                                  efe.Preferences(), ENV, seen, jnp.ones(30, bool))(actions)  # fmt: skip
+
+    g_whole, terms_whole = score(acts)
+    monkeypatch.setattr(planner, "CANDIDATE_CHUNK", 5)  # 5 chunks, the last with 2 padded candidates
+    g_chunked, terms_chunked = score(acts)
+    assert g_chunked.shape == (23,) and float(jnp.ptp(g_whole)) > 1.0
+    np.testing.assert_allclose(np.asarray(g_chunked), np.asarray(g_whole), rtol=1e-5, atol=1e-4)
+    for name in efe.TERMS:
+        np.testing.assert_allclose(np.asarray(terms_chunked[name]), np.asarray(terms_whole[name]), rtol=1e-5, atol=1e-4)
+
+
 def test_visibility_entropy_peaks_at_one_half():
     p = jnp.linspace(0, 1, 101)
     h = efe.bernoulli_entropy(p)

@@ -234,12 +234,31 @@ def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences
     (``efe.pedestrian_features``)."""
     peds = efe.pedestrian_features(ped_xy_m, ped_weight, prefs, env, seen_now, expected)  # once, shared by all candidates
 
-    def cost_fn(actions_mps2):
+    def score(actions_mps2):
         xy, v, a = rollout_ego(ego_xy_m, ego_v_mps, actions_mps2, env)
         terms = efe.step_terms(xy, v, a, peds, prefs, env)
         return efe.expected_free_energy(terms, prefs)
 
+    def cost_fn(actions_mps2):
+        m = actions_mps2.shape[0]
+        if m <= CANDIDATE_CHUNK:
+            return score(actions_mps2)
+        # chunks of CANDIDATE_CHUNK candidates, one after another (the last padded with copies of the first)
+        n_chunks = -(-m // CANDIDATE_CHUNK)
+        pad = jnp.broadcast_to(actions_mps2[:1], (n_chunks * CANDIDATE_CHUNK - m, *actions_mps2.shape[1:]))
+        chunks = jnp.concatenate([actions_mps2, pad]).reshape(n_chunks, CANDIDATE_CHUNK, *actions_mps2.shape[1:])
+        g, sums = jax.lax.map(score, chunks)
+        unchunk = lambda x: x.reshape(-1)[:m]
+        return unchunk(g), {k: unchunk(v) for k, v in sums.items()}
+
     return cost_fn
+
+
+# Tuning constant: the most candidates scored at once. More are scored in chunks of this many, one after another,
+# so that the (candidate, particle) slabs of the pedestrian terms stay in cache. Measured on one core of a 2-core
+# AMD EPYC (1 MB of L2 a core), one cost evaluation at M = 400, N = 500: 13.7 ms whole, 12.2 ms in chunks of 100,
+# 12.1 of 50, 12.4 of 25. At M <= 100 (every committed result) nothing changes.
+CANDIDATE_CHUNK = 100
 
 
 def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp: PlannerParams,
