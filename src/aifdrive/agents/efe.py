@@ -155,6 +155,7 @@ class PedFeatures(NamedTuple):
     coll_k_min: jax.Array | None = None  # (S_c, N) shadow slopes at the collision steps (observation-aware only)
     coll_k_max: jax.Array | None = None
     revealable: jax.Array | None = None  # (S_c, N) bool: seeing the particle there tells it apart from the expected
+    standing: jax.Array | None = None  # (S_c, N) 1 where the rollout stands over a collision block (standing_blocks)
 
 
 def strided_steps(horizon: int, stride: int) -> np.ndarray:
@@ -176,8 +177,9 @@ def pedestrian_features(ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams
     c, s = occluder(env)
     lo, hi = geometry.box_bounds(c, s)
     k_min, k_max = geometry.shadow_slopes(vis, lo, hi)
+    standing = standing_blocks(coll[..., 1], prefs.ped_term_stride, prefs.standing_speed_mps, env)
     if not prefs.observation_aware:
-        return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max)
+        return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max, standing=standing)
     ck_min, ck_max = geometry.shadow_slopes(coll, lo, hi)
     n = ped_weight.shape[0]
     seen_now = jnp.ones((n,), bool) if seen_now is None else seen_now
@@ -186,7 +188,7 @@ def pedestrian_features(ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams
     ref_y = (coll[..., 1] @ ref_w) / jnp.maximum(ref_w.sum(), 1e-12)  # (S_c,)
     strays = jnp.abs(coll[..., 1] - ref_y[:, None]) > prefs.reveal_dist_m
     revealable = ~seen_now[None] | strays
-    return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max, ck_min, ck_max, revealable)
+    return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max, ck_min, ck_max, revealable, standing)
 
 
 def check_eye_above_occluder(env: EnvParams) -> None:
@@ -436,7 +438,7 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     p_nom, p_vis = [], {}
     standing = None
     if prefs.margin_speed_mps > 0:
-        standing = standing_blocks(peds.coll_y_m, stride, prefs.standing_speed_mps, env)
+        standing = peds.standing
 
     split = standing is not None and not prefs.ahead_absorbing
 
@@ -491,9 +493,8 @@ def lane_blocked(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvParams
     ``lane_free_ahead_m`` ahead of its front), (M, T), at the collision steps. ego_xy_m (M, T, 2)."""
     horizon = ego_xy_m.shape[1]
     stride = prefs.ped_term_stride
-    standing = standing_blocks(peds.coll_y_m, stride, prefs.standing_speed_mps, env)  # (S, N)
     in_lane = jnp.abs(peds.coll_y_m - prefs.lane_center_y_m) < 0.5 * env.lane_width_m
-    w = peds.weight * standing * in_lane  # (S, N)
+    w = peds.weight * peds.standing * in_lane  # (S, N)
     ex = jnp.swapaxes(ego_xy_m[:, strided_steps(horizon, stride), 0], 0, 1)[..., None]  # (S, M, 1)
     rel = peds.coll_x_m[:, None, :] - ex  # (S, M, N)
     half_l = 0.5 * env.ego_length_m

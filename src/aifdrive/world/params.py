@@ -57,7 +57,8 @@ class EnvParams:
     ego_accel_lat_max_mps2: float = _f(3.0, 0.0, 20.0, doc="lateral acceleration limit, both sides")
     ego_speed_max_mps: float = _f(25.0, 0.0, 80.0, open_lo=True)
     ego_lat_speed_max_mps: float = _f(3.0, 0.0, 20.0, doc="|vy| limit")
-    ego_heading_max_rad: float = _f(0.35, 0.0, 1.5, doc="|vy| <= vx tan(heading_max): a car cannot slide sideways")
+    ego_heading_max_rad: float = _f(0.35, 0.0, 1.5, doc="with ego_point_mass off, |vy| <= vx tan(heading_max): "
+                                                       "a car cannot slide sideways")
     ego_point_mass: bool = _f(True, static=True, doc="the paper's ego: |vy| <= ego_lat_speed_max at any speed, even at rest "
                                          "(no heading limit); False: ego_heading_max_rad applies")
     eye_offset_x_m: float = _f(0.0, -10.0, 10.0, doc="driver's eye relative to the ego centre, along x")
