@@ -27,12 +27,18 @@ from aifdrive.world.params import EnvParams
 
 @dataclass(frozen=True)
 class AIFParams:
-    """Everything the agent assumes and every knob it has; sub-parameters are pytrees themselves."""
+    """Everything the agent assumes and every knob it has; sub-parameters are pytrees themselves.
+
+    The pedestrian terms run on a 0.6 s grid (``ped_term_stride`` = 6, ``epistemic_stride`` = 12), coarser than the
+    open-loop planners' 0.4 s: the contingency's pair work is about three open-loop evaluations, and at 0.6 s a
+    step fits the paper's time budget while the ego at 10 m/s still cannot skip the 6.5 m zone where o_c = 1
+    between two checks; the lateral primitives crawl at 1.5 m/s, not 2 (docs/model.md, "A coarser grid for the
+    active-inference agent")."""
 
     env: EnvParams = field(default_factory=EnvParams)
     belief: belief_lib.BeliefParams = field(default_factory=belief_lib.BeliefParams)
-    planner: planner.PlannerParams = field(default_factory=planner.PlannerParams)
-    prefs: efe.Preferences = field(default_factory=efe.Preferences)
+    planner: planner.PlannerParams = field(default_factory=lambda: planner.PlannerParams(crawl_speed_mps=1.5))
+    prefs: efe.Preferences = field(default_factory=lambda: efe.Preferences(ped_term_stride=6, epistemic_stride=12))
     hyp: hypotheses.HypothesisParams = field(default_factory=hypotheses.HypothesisParams)
 
     def to_dict(self) -> dict:
@@ -52,11 +58,13 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
 
 
 # The overrides that give the paper's open-loop planner: observation-aware planning and the settle rule off, and
-# every passing option at its off value (docs/model.md). With the heading-limited ego (world ego_point_mass=False)
-# its actions are those of the planner before any of these existed, bit for bit (tests/test_planner.py).
+# every passing option at its off value, on the open-loop planners' 0.4 s grid (docs/model.md). With the
+# heading-limited ego (world ego_point_mass=False) its actions are those of the planner before any of these existed,
+# bit for bit (tests/test_planner.py).
 OPEN_LOOP = dict(observation_aware=False, settle_s=0.0, lateral_primitive_share=0.0, crawl_speed_mps=0.0,
                  surge_until_settled=False, ahead_absorbing=True, lane_free_ahead_m=0.0, settled_rollout_factor=1.0,
-                 standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25)  # fmt: skip
+                 standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25, ped_term_stride=4,
+                 epistemic_stride=8)  # fmt: skip
 
 
 class AIFState(NamedTuple):
