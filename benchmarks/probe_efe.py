@@ -6,7 +6,8 @@ agent parameters after ``--`` (as ``benchmarks/world_variants.py``). At T_S the 
 repeated (belief update with the settling rule, injection, rollouts) and every candidate is scored by its
 cost function. Classes: normal standing / normal walking (|v_y| > 0.3 m/s in the filter) / Surge / Reverse /
 Freeze, each split into seen and hidden now; each class's "collision + contingency" is the risk term
-with only that class's weight.
+with only that class's weight (what a particle reveals still judged against all the expected particles in
+view, as the agent does), so the classes add up to the candidate's risk term.
 
     python benchmarks/probe_efe.py turning_back 7 8.0
     python benchmarks/probe_efe.py sudden_stop 2 10.0
@@ -25,7 +26,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from aifdrive.agents import active_inference, hypotheses, planner  # noqa: E402
+from aifdrive.agents import active_inference, efe, hypotheses, planner  # noqa: E402
 from aifdrive.agents import belief as belief_lib  # noqa: E402
 from aifdrive.evaluation import rollout  # noqa: E402
 from aifdrive.evaluation.spec import episode_seed, parse_set  # noqa: E402
@@ -96,10 +97,15 @@ def main(argv: list[str]) -> None:
             cands[f"to y {target:.2f} lon {lon:g}"] = np.stack([np.full_like(lat, lon), lat], -1)
     batch = jnp.asarray(np.stack(list(cands.values())))
 
+    # the features of the whole belief, so that what a class's particle reveals is judged against the path of all the
+    # expected particles in view (the agent's own reference), not of the class alone; then a class's weight only
+    peds = efe.pedestrian_features(ped_xy, jnp.asarray(w), p.prefs, p.env, seen, jnp.asarray(normal))
+    xy, v, a = planner.rollout_ego(ego_xy, ego_v, batch, p.env)
+
     def scored(mask):
-        cost_fn = planner.plan_costs(ego_xy, ego_v, ped_xy, jnp.asarray(w * mask), p.prefs, p.env, seen, jnp.asarray(normal))
-        g, terms = cost_fn(batch)
-        return np.asarray(g), {k: np.asarray(v) for k, v in terms.items()}
+        terms = efe.step_terms(xy, v, a, peds._replace(weight=jnp.asarray(w * mask)), p.prefs, p.env)
+        g, sums = efe.expected_free_energy(terms, p.prefs)
+        return np.asarray(g), {k: np.asarray(val) for k, val in sums.items()}
 
     share = w / max(w.sum(), 1e-12)
     print(f"t = {t_s} s: ego at ({float(obs[0]):.2f}, {float(obs[1]):.2f}) m, v ({float(obs[2]):.2f}, {float(obs[3]):.2f}) m/s; "
