@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from aifdrive.agents.ppo_lstm import DEFAULT_CHECKPOINT_DIR
+from aifdrive.agents.ppo_lstm import DEFAULT_CHECKPOINT_DIR, checkpoint_path
 from aifdrive.evaluation import frontier as fr
 from aifdrive.evaluation import store
 from aifdrive.viz import frontier as fr_fig
@@ -55,7 +55,9 @@ def test_the_active_inference_grid_holds_the_papers_seven_points():
     assert len(fr.default_grid("rule_based")) >= 5 and len(fr.default_grid("reactive")) >= 3
     ppo = fr.default_grid("ppo_lstm")  # the shipped policy first, then the committed knob policies
     assert [p.label for p in ppo] == ["collision_log_prob=-100", "collision_log_prob=-10", "collision_log_prob=-30"]
-    assert ppo[0].overrides["checkpoint_dir"] == str(DEFAULT_CHECKPOINT_DIR.resolve())
+    # recorded inside the package, so a frontier run resumes from any checkout
+    assert ppo[0].overrides["checkpoint_dir"] == "aifdrive:data/ppo_lstm"
+    assert checkpoint_path(ppo[0].overrides["checkpoint_dir"]) == DEFAULT_CHECKPOINT_DIR
 
 
 @pytest.fixture(scope="module")
@@ -112,8 +114,9 @@ def test_ppo_points_are_labelled_by_each_checkpoints_collision_knob(tmp_path):
                          ("c", {"collision_penalty": 30.0})]:  # fmt: skip
         (tmp_path / name).mkdir()
         (tmp_path / name / "config.json").write_text(json.dumps({"reward": reward}))
-    labels = [p.label for p in fr.ppo_points([tmp_path / n for n in "abc"])]
-    assert labels == ["collision_penalty=30", "collision_log_prob=-300", "collision_penalty=30_c"]
+    pts = fr.ppo_points([tmp_path / n for n in "abc"])
+    assert [p.label for p in pts] == ["collision_penalty=30", "collision_log_prob=-300", "collision_penalty=30_c"]
+    assert pts[0].overrides["checkpoint_dir"] == str((tmp_path / "a").resolve())  # outside the package: absolute
     with pytest.raises(ValueError, match="--ppo-checkpoints"):
         fr.ppo_points([tmp_path / "missing"])
 

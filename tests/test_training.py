@@ -121,7 +121,7 @@ def test_eval_json_is_the_harness_summary_of_that_checkpoint(tmp_path):
     doc = checkpoint_eval.write_eval_json(shipped, tmp_path / "run", 2, 1000, workers=0, batch_size=2, progress=False)
     assert json.loads((shipped / checkpoint_eval.EVAL_FILE).read_text()) == json.loads(json.dumps(doc))
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
-    assert summary["overrides"] == {"checkpoint_dir": str(shipped.resolve())}
+    assert summary["overrides"] == {"checkpoint_dir": str(shipped.resolve())}  # outside the package: absolute
     assert json.loads(json.dumps(doc["by_mode"])) == summary["by_mode"]
     assert (doc["episodes_per_mode"], doc["seed"]) == (2, 1000)
     assert doc["by_mode"]["all"]["n_episodes"] == 10

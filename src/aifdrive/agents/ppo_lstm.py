@@ -25,8 +25,25 @@ from aifdrive.agents.base import Agent
 from aifdrive.world.gym_env import denormalize_action
 from aifdrive.world.params import EnvParams
 
-DEFAULT_CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "data" / "ppo_lstm"
+PACKAGE_DIR = Path(__file__).resolve().parent.parent
+DEFAULT_CHECKPOINT_DIR = PACKAGE_DIR / "data" / "ppo_lstm"
 POLICY_FILE = "policy.npz"
+# a checkpoint folder inside the installed package, as a run records it: the same string in every checkout,
+# so a run made in one checkout resumes in another ("aifdrive:data/ppo_lstm")
+PACKAGE_PREFIX = "aifdrive:"
+
+
+def portable_dir(checkpoint_dir: Path | str) -> str:
+    """How a run records ``checkpoint_dir``: ``aifdrive:<path in the package>`` for a folder inside the
+    package (the shipped policies), else its absolute path."""
+    d = checkpoint_path(checkpoint_dir).resolve()
+    return PACKAGE_PREFIX + d.relative_to(PACKAGE_DIR).as_posix() if d.is_relative_to(PACKAGE_DIR) else str(d)
+
+
+def checkpoint_path(checkpoint_dir: Path | str) -> Path:
+    """The folder ``checkpoint_dir`` names (``portable_dir``'s inverse; any other path as it is)."""
+    s = str(checkpoint_dir)
+    return PACKAGE_DIR / s.removeprefix(PACKAGE_PREFIX) if s.startswith(PACKAGE_PREFIX) else Path(s)
 
 # obs_scaled = (obs - OBS_OFFSET) / OBS_SCALE, per entry of the world's observation (scenario.OBS_NAMES).
 # x: the route -25..40 m maps to about -1..1; vx: 0..25 m/s to -1..1.5; y to about +-1 over the road;
@@ -70,7 +87,7 @@ ACTIVATIONS = {"tanh": jnp.tanh, "relu": jax.nn.relu}
 
 def load_policy(checkpoint_dir: Path | str = DEFAULT_CHECKPOINT_DIR) -> tuple[PolicyParams, str]:
     """Read ``policy.npz`` -> (PolicyParams, activation name)."""
-    path = Path(checkpoint_dir) / POLICY_FILE
+    path = checkpoint_path(checkpoint_dir) / POLICY_FILE
     if not path.is_file():
         raise FileNotFoundError(f"no PPO-LSTM policy at {path}; train one with `aifdrive train-ppo` "
                                 "or pass checkpoint_dir")  # fmt: skip

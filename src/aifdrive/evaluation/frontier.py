@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Sequence
 
-from aifdrive.agents.ppo_lstm import DEFAULT_CHECKPOINT_DIR, collision_knob
+from aifdrive.agents.ppo_lstm import DEFAULT_CHECKPOINT_DIR, checkpoint_path, collision_knob, portable_dir
 from aifdrive.agents.registry import AGENTS, LABELS
 from aifdrive.evaluation import report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH
@@ -85,7 +85,7 @@ def ppo_points(checkpoints: Sequence[str | Path]) -> list[Point]:
     repeated value gets the folder's name appended). ValueError naming a folder without config.json."""
     out, seen = [], set()
     for d in checkpoints:
-        d = Path(d).resolve()
+        d = checkpoint_path(d).resolve()
         cfg_path = d / "config.json"
         if not cfg_path.is_file():
             raise ValueError(f"--ppo-checkpoints: {d} has no config.json (a folder `aifdrive train-ppo` wrote)")
@@ -93,7 +93,8 @@ def ppo_points(checkpoints: Sequence[str | Path]) -> list[Point]:
         label = f"{knob}={value:g}"
         label = f"{label}_{d.name}" if label in seen else label
         seen.add(label)
-        out.append(Point("ppo_lstm", label, {knob: value, "checkpoint_dir": str(d)}, {"checkpoint_dir": str(d)}))
+        where = portable_dir(d)
+        out.append(Point("ppo_lstm", label, {knob: value, "checkpoint_dir": where}, {"checkpoint_dir": where}))
     return out
 
 
