@@ -124,6 +124,24 @@ def test_a_settled_pedestrian_in_view_does_not_walk_back_now_unless_settled_reve
     assert np.all(moved_y(jnp.array(True), hypotheses.HypothesisParams(settled_reverse=True)) < -0.5)
 
 
+def test_a_runner_who_turns_back_walks_back():
+    """A Reverse of a particle running across at 6 m/s comes back at reverse_max_speed_mps (3 m/s): after 3 s
+    it is moving back at about 3 m/s, not 6; with the cap off (0) it runs back at its own speed."""
+    n = 2
+    mean = jnp.array([[12.0, 3.0, 0.0, 6.0]] * n)
+    bel = belief_lib.Belief(jnp.full(n, -jnp.log(n)), jnp.ones(n), mean, jnp.broadcast_to(jnp.eye(4), (n, 4, 4)),
+                            mean, jnp.ones(n, bool), jnp.full(n, 6.0))  # fmt: skip
+    man = jnp.full(n, hypotheses.REVERSE, jnp.int32)
+
+    def back_speed(hp):  # m/s over the last second of a 3 s rollout, towards the kerb
+        xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 30, hp, belief_lib.BeliefParams(),
+                                          make_params("random"), jnp.ones(n, bool), jnp.array(False))  # fmt: skip
+        return float(xy[0, -11, 1] - xy[0, -1, 1])
+
+    assert 2.7 < back_speed(hypotheses.HypothesisParams()) <= 3.0 + 1e-5
+    assert back_speed(hypotheses.HypothesisParams(reverse_max_speed_mps=0.0)) > 5.4
+
+
 def test_unknown_or_bad_agent_parameters_are_refused():
     with pytest.raises(ValueError, match="unknown agent parameter"):
         active_inference.make(ENV, rho=0.3)

@@ -36,6 +36,9 @@ class HypothesisParams:
     surge_speed_mps: float = ranged(8.0, 0.0, 20.0, doc="the fastest pedestrian the agent imagines")
     p_surge: float = ranged(1 / 3, 0.0, 1.0, doc="share of injected maneuvers that are Surge (rest split Reverse/Freeze)")
     reverse_speed_mps: float = ranged(2.0, 0.0, 20.0, doc="speed of a Reverse when the particle stands still")
+    reverse_max_speed_mps: float = ranged(3.0, 0.0, 20.0,
+                                          doc="a Reverse walks back no faster than this (who turns back walks); "
+                                              "0: no cap, a moving particle's Reverse keeps its speed")
     rollout_hazard_per_s: float = ranged(0.05, 0.0, 100.0,
                                          doc="rate at which a standing normal particle starts to cross in a rollout")
     settled_rollout_factor: float = ranged(0.1, 0.0, 1.0,
@@ -107,7 +110,7 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
 
     Normal particles keep their filtered lateral velocity; a standing one starts crossing after an
     Exp(rollout_hazard) waiting time (one draw per planning step); injected ones switch to their
-    maneuver at ``onset_s``.
+    maneuver at ``onset_s`` (a Reverse at no more than ``reverse_max_speed_mps``).
     """
     n = belief.mean.shape[0]
     hazard = hp.rollout_hazard_per_s * jnp.where(settled, hp.settled_rollout_factor, 1.0)
@@ -115,6 +118,8 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     vy_now = belief.mean[:, 3]
     surge = surge_speed(vy_now, seen_now, hp, settled)
     rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
+    cap = jnp.where(hp.reverse_max_speed_mps > 0, hp.reverse_max_speed_mps, jnp.inf)
+    rev_speed = jnp.clip(rev_speed, -cap, cap)
     if not hp.settled_reverse:
         rev_speed = jnp.where(settled & standing_in_view(vy_now, seen_now, hp), 0.0, rev_speed)
 
