@@ -1,7 +1,8 @@
 """One planning step of our agent, taken apart: where the car stands at a time of an episode, what it plans,
 and what the collision risk of a few fixed candidates is made of, particle class by class.
 
-The episode is ``aifdrive evaluate --seed 0``'s episode EPISODE of MODE; world parameters after the time,
+The episode is ``aifdrive evaluate --seed 0``'s episode EPISODE of MODE, or with EPISODE ``seed=S`` the
+episode of ``aifdrive run --mode MODE --seed S``; world parameters after the time,
 agent parameters after ``--`` (as ``benchmarks/world_variants.py``). At T_S the agent's own step is
 repeated (belief update with the settling rule, injection, rollouts) and every candidate is scored by its
 cost function. Classes: normal standing / normal walking (|v_y| > 0.3 m/s in the filter) / Surge / Reverse /
@@ -12,6 +13,7 @@ view, as the agent does), so the classes add up to the candidate's risk term.
     python benchmarks/probe_efe.py turning_back 7 8.0
     python benchmarks/probe_efe.py sudden_stop 2 10.0
     python benchmarks/probe_efe.py sudden_stop 2 10.0 -- margin_speed_mps=0 settle_s=0  # without the rules
+    python benchmarks/probe_efe.py sudden_stop seed=0 8.0 -- lane_std_m=2  # the default `aifdrive run`
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ from aifdrive.world.params import make_params  # noqa: E402
 def candidates(plan, horizon: int) -> dict:
     """The plan, the plan started 1, 2 and 4 steps sooner, full throttle, full brake, and swerves: full lateral
     acceleration to the left (L) or right (R) for n steps then 0.5 s back, at a constant longitudinal one.
-    ``main`` adds the planner's lateral primitives (to each lateral target) at 0, 1 and 3 m/s^2."""
+    ``main`` adds the planner's lateral primitives (to each lateral target) at 0, 1 and 3 m/s^2, and crawls
+    (``planner.crawl_profile``) that hold the lateral position."""
     out = {"plan": plan}
     for k in (1, 2, 4):
         out[f"plan {k} sooner"] = np.concatenate([plan[k:], np.repeat(plan[-1:], k, 0)])
@@ -55,12 +58,13 @@ def candidates(plan, horizon: int) -> dict:
 
 
 def main(argv: list[str]) -> None:
-    mode, episode, t_s, rest = argv[0], int(argv[1]), float(argv[2]), argv[3:]
+    mode, episode, t_s, rest = argv[0], argv[1], float(argv[2]), argv[3:]
     cut = rest.index("--") if "--" in rest else len(rest)
     world, agent_kw = parse_set(rest[:cut]), parse_set(rest[cut + 1 :])
     agent = active_inference.make(make_params("random", **world), **agent_kw)
     env, p = make_params(mode, **world), agent.params
-    obs, state, k_init, k_loop = rollout.start(jax.random.PRNGKey(episode_seed(0, mode, episode)), env)
+    seed = int(episode.removeprefix("seed=")) if episode.startswith("seed=") else episode_seed(0, mode, int(episode))
+    obs, state, k_init, k_loop = rollout.start(jax.random.PRNGKey(seed), env)
     a_state = agent.init(k_init, p)
     keys = jax.random.split(k_loop, env.max_steps)
     act = jax.jit(lambda k, st, o: agent.act(k, st, o, p))
@@ -95,6 +99,10 @@ def main(argv: list[str]) -> None:
     for target, lat in zip(np.asarray(planner.lateral_targets_m(p.env)), lateral):
         for lon in (0.0, 1.0, 3.0):
             cands[f"to y {target:.2f} lon {lon:g}"] = np.stack([np.full_like(lat, lon), lat], -1)
+    hold = np.zeros(p.planner.horizon, np.float32)
+    hold[0] = -float(ego_v[1]) / p.env.dt_s  # stop the lateral motion, then keep the lateral position
+    for speed in (0.3, 0.5, 1.0, 1.5):
+        cands[f"crawl {speed:g} hold y"] = np.stack([np.asarray(planner.crawl_profile(ego_v[0], speed, p.planner.horizon, p.env)), hold], -1)
     batch = jnp.asarray(np.stack(list(cands.values())))
 
     # the features of the whole belief, so that what a class's particle reveals is judged against the path of all the
