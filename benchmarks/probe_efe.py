@@ -95,8 +95,9 @@ def main(argv: list[str]) -> None:
     classes = {"standing": normal & ~walking, "walking": normal & walking, "surge": man == hypotheses.SURGE,
                "reverse": man == hypotheses.REVERSE, "freeze": man == hypotheses.FREEZE}  # fmt: skip
     cands = candidates(np.asarray(after.plan_mps2), p.planner.horizon)
-    lateral = np.asarray(planner.lateral_primitives(ego_xy[1], ego_v[1], p.planner.horizon, p.env))
-    for target, lat in zip(np.asarray(planner.lateral_targets_m(p.env)), lateral):
+    inset = p.prefs.edge_margin_m + 0.05  # the planner's road limits (planner.plan_step)
+    lateral = np.asarray(planner.lateral_primitives(ego_xy[1], ego_v[1], p.planner.horizon, p.env, inset_m=inset))
+    for target, lat in zip(np.asarray(planner.lateral_targets_m(p.env, inset)), lateral):
         for lon in (0.0, 1.0, 3.0):
             cands[f"to y {target:.2f} lon {lon:g}"] = np.stack([np.full_like(lat, lon), lat], -1)
     hold = np.zeros(p.planner.horizon, np.float32)
