@@ -95,7 +95,7 @@ def main(argv: list[str]) -> None:
     classes = {"standing": normal & ~walking, "walking": normal & walking, "surge": man == hypotheses.SURGE,
                "reverse": man == hypotheses.REVERSE, "freeze": man == hypotheses.FREEZE}  # fmt: skip
     cands = candidates(np.asarray(after.plan_mps2), p.planner.horizon)
-    inset = p.prefs.edge_margin_m + 0.05  # the planner's road limits (planner.plan_step)
+    inset = planner.primitive_inset_m(p.prefs)
     lateral = np.asarray(planner.lateral_primitives(ego_xy[1], ego_v[1], p.planner.horizon, p.env, inset_m=inset))
     for target, lat in zip(np.asarray(planner.lateral_targets_m(p.env, inset)), lateral):
         for lon in (0.0, 1.0, 3.0):

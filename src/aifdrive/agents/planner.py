@@ -139,6 +139,11 @@ def lateral_targets_m(env: EnvParams, inset_m=0.3):
                       env.road_left_edge_y_m - half_w - inset_m])  # fmt: skip
 
 
+def primitive_inset_m(prefs: efe.Preferences) -> float:
+    """How far inside the road edges the lateral primitives aim: just inside the edge cost."""
+    return prefs.edge_margin_m + 0.05
+
+
 def lateral_primitives(y_m, vy_mps, horizon: int, env: EnvParams, gain_per_s2=2.0, damping_per_s=2.5, inset_m=0.3):
     """Lateral accelerations (4, T) that steer the ego from (y, vy) to each of ``lateral_targets_m``: a PD
     law (near critically damped) run open loop on the lateral motion alone, clipped to the ego's limits.
@@ -269,7 +274,7 @@ def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp
     cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env, seen_now, expected)
     primitives = None
     if n_lateral_primitives(pp):
-        inset = prefs.edge_margin_m + 0.05  # the road limits just inside the edge cost
+        inset = primitive_inset_m(prefs)
         primitives = (lateral_primitives(ego_xy_m[1], ego_v_mps[1], pp.horizon, env, inset_m=inset),
                       primitive_lon_profiles(ego_v_mps[0], pp, env))  # fmt: skip
     res = plan(key, shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env, primitives)
