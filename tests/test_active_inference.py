@@ -1,5 +1,6 @@
 """The active-inference agent: purity, determinism, hypothesis injection kept out of the belief, switches."""
 
+import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -138,8 +139,28 @@ def test_a_runner_who_turns_back_walks_back():
                                           make_params("random"), jnp.ones(n, bool), jnp.array(False))  # fmt: skip
         return float(xy[0, -11, 1] - xy[0, -1, 1])
 
-    assert 2.7 < back_speed(hypotheses.HypothesisParams()) <= 3.0 + 1e-5
-    assert back_speed(hypotheses.HypothesisParams(reverse_max_speed_mps=0.0)) > 5.4
+    walks = hypotheses.HypothesisParams(runner_speed_mps=0.0)  # a runner in view may turn back
+    assert 2.7 < back_speed(walks) <= 3.0 + 1e-5
+    assert back_speed(dataclasses.replace(walks, reverse_max_speed_mps=0.0)) > 5.4
+
+
+def test_a_runner_in_view_does_not_turn_back():
+    """A pedestrian seen running across at 6 m/s (faster than runner_speed_mps) does not turn back: the Reverse of
+    its particles freezes, so they only slow to a stop ahead. Out of view, or with the rule off (0), they walk back."""
+    n = 2
+    mean = jnp.array([[12.0, 3.0, 0.0, 6.0]] * n)
+    bel = belief_lib.Belief(jnp.full(n, -jnp.log(n)), jnp.ones(n), mean, jnp.broadcast_to(jnp.eye(4), (n, 4, 4)),
+                            mean, jnp.ones(n, bool), jnp.full(n, 6.0))  # fmt: skip
+    man = jnp.full(n, hypotheses.REVERSE, jnp.int32)
+
+    def moved_y(hp, seen):  # over a 3 s rollout whose Reverse starts now
+        xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 30, hp, belief_lib.BeliefParams(),
+                                          make_params("random"), jnp.full(n, seen), jnp.array(False))  # fmt: skip
+        return float(xy[0, -1, 1] - mean[0, 1])
+
+    assert 0.0 < moved_y(hypotheses.HypothesisParams(), True) < 3.5
+    assert moved_y(hypotheses.HypothesisParams(), False) < -3.0
+    assert moved_y(hypotheses.HypothesisParams(runner_speed_mps=0.0), True) < -3.0
 
 
 def test_unknown_or_bad_agent_parameters_are_refused():

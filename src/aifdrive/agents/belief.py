@@ -54,7 +54,7 @@ class BeliefParams:
     settle_s: float = ranged(1.0, 0.0, 100.0, static=True,
                              doc="a pedestrian seen standing this long has settled: its onset hazard becomes "
                                  "settled_hazard_per_s (0: never; the paper's constant hazard)")  # fmt: skip
-    settled_hazard_per_s: float = ranged(0.1, 0.0, 100.0, doc="onset hazard of a settled pedestrian")
+    settled_hazard_per_s: float = ranged(0.02, 0.0, 100.0, doc="onset hazard of a settled pedestrian")
     settle_radius_m: float = ranged(0.3, 0.0, 10.0, open_lo=True,
                                     doc="detections within this of where it was first seen standing count as standing")  # fmt: skip
     stop_hazard_per_s: float = ranged(0.2, 0.0, 100.0, doc="rate at which a crossing pedestrian stops")

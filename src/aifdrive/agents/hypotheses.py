@@ -39,12 +39,14 @@ class HypothesisParams:
     reverse_max_speed_mps: float = ranged(3.0, 0.0, 20.0,
                                           doc="a Reverse walks back no faster than this (who turns back walks); "
                                               "0: no cap, a moving particle's Reverse keeps its speed")
+    runner_speed_mps: float = ranged(3.0, 0.0, 20.0,
+                                     doc="a pedestrian in view crossing faster than this (the belief's mean) runs and does "
+                                         "not turn back: its particles' Reverse freezes instead; 0: every one may")
     rollout_hazard_per_s: float = ranged(0.05, 0.0, 100.0,
                                          doc="rate at which a standing normal particle starts to cross in a rollout")
     settled_rollout_factor: float = ranged(0.1, 0.0, 1.0,
                                            doc="rollout_hazard_per_s is multiplied by this once the pedestrian has "
-                                               "settled (belief.settle); 0.1 is the belief's settled_hazard_per_s / "
-                                               "hazard_per_s")
+                                               "settled (belief.settle)")
     standing_rollout_stands: bool = ranged(True, static=True,
                                            doc="True: a normal standing particle's rollout relaxes to rest until its "
                                                "onset (the filter's own standing model); False: it holds its filtered "
@@ -110,7 +112,8 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
 
     Normal particles keep their filtered lateral velocity; a standing one starts crossing after an
     Exp(rollout_hazard) waiting time (one draw per planning step); injected ones switch to their
-    maneuver at ``onset_s`` (a Reverse at no more than ``reverse_max_speed_mps``).
+    maneuver at ``onset_s`` (a Reverse at no more than ``reverse_max_speed_mps``; a pedestrian seen running, faster
+    than ``runner_speed_mps``, does not turn back: the Reverse of its particles in view freezes).
     """
     n = belief.mean.shape[0]
     hazard = hp.rollout_hazard_per_s * jnp.where(settled, hp.settled_rollout_factor, 1.0)
@@ -120,6 +123,11 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
     cap = jnp.where(hp.reverse_max_speed_mps > 0, hp.reverse_max_speed_mps, jnp.inf)
     rev_speed = jnp.clip(rev_speed, -cap, cap)
+    # who runs across is committed to it: a pedestrian seen running (the belief's mean crossing speed, not each
+    # particle's, so that a walker's faster particles keep their Reverse) does not turn round now
+    running = jnp.abs(belief_lib.pedestrian_estimate(belief)[3]) > hp.runner_speed_mps
+    runner = seen_now & (hp.runner_speed_mps > 0) & running
+    rev_speed = jnp.where(runner, 0.0, rev_speed)
     if not hp.settled_reverse:
         rev_speed = jnp.where(settled & standing_in_view(vy_now, seen_now, hp), 0.0, rev_speed)
 
