@@ -125,19 +125,25 @@ def test_a_settled_pedestrian_in_view_does_not_walk_back_now_unless_settled_reve
     assert np.all(moved_y(jnp.array(True), hypotheses.HypothesisParams(settled_reverse=True)) < -0.5)
 
 
-def test_a_runner_who_turns_back_walks_back():
-    """A Reverse of a particle running across at 6 m/s comes back at reverse_max_speed_mps (3 m/s): after 3 s
-    it is moving back at about 3 m/s, not 6; with the cap off (0) it runs back at its own speed."""
+def _runner_reverse_y(hp, seen: bool):
+    """y (T = 30,) of a Reverse that starts now, over 3 s, for a particle running across at 6 m/s from y = 3 m."""
     n = 2
     mean = jnp.array([[12.0, 3.0, 0.0, 6.0]] * n)
     bel = belief_lib.Belief(jnp.full(n, -jnp.log(n)), jnp.ones(n), mean, jnp.broadcast_to(jnp.eye(4), (n, 4, 4)),
                             mean, jnp.ones(n, bool), jnp.full(n, 6.0))  # fmt: skip
     man = jnp.full(n, hypotheses.REVERSE, jnp.int32)
+    xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 30, hp, belief_lib.BeliefParams(),
+                                      make_params("random"), jnp.full(n, seen), jnp.array(False))  # fmt: skip
+    return np.asarray(xy[0, :, 1])
+
+
+def test_a_runner_who_turns_back_walks_back():
+    """A Reverse of a particle running across at 6 m/s comes back at reverse_max_speed_mps (3 m/s): after 3 s
+    it is moving back at about 3 m/s, not 6; with the cap off (0) it runs back at its own speed."""
 
     def back_speed(hp):  # m/s over the last second of a 3 s rollout, towards the kerb
-        xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 30, hp, belief_lib.BeliefParams(),
-                                          make_params("random"), jnp.ones(n, bool), jnp.array(False))  # fmt: skip
-        return float(xy[0, -11, 1] - xy[0, -1, 1])
+        y = _runner_reverse_y(hp, True)
+        return float(y[-11] - y[-1])
 
     walks = hypotheses.HypothesisParams(runner_speed_mps=0.0)  # a runner in view may turn back
     assert 2.7 < back_speed(walks) <= 3.0 + 1e-5
@@ -147,16 +153,9 @@ def test_a_runner_who_turns_back_walks_back():
 def test_a_runner_in_view_does_not_turn_back():
     """A pedestrian seen running across at 6 m/s (faster than runner_speed_mps) does not turn back: the Reverse of
     its particles freezes, so they only slow to a stop ahead. Out of view, or with the rule off (0), they walk back."""
-    n = 2
-    mean = jnp.array([[12.0, 3.0, 0.0, 6.0]] * n)
-    bel = belief_lib.Belief(jnp.full(n, -jnp.log(n)), jnp.ones(n), mean, jnp.broadcast_to(jnp.eye(4), (n, 4, 4)),
-                            mean, jnp.ones(n, bool), jnp.full(n, 6.0))  # fmt: skip
-    man = jnp.full(n, hypotheses.REVERSE, jnp.int32)
 
     def moved_y(hp, seen):  # over a 3 s rollout whose Reverse starts now
-        xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 30, hp, belief_lib.BeliefParams(),
-                                          make_params("random"), jnp.full(n, seen), jnp.array(False))  # fmt: skip
-        return float(xy[0, -1, 1] - mean[0, 1])
+        return float(_runner_reverse_y(hp, seen)[-1] - 3.0)
 
     assert 0.0 < moved_y(hypotheses.HypothesisParams(), True) < 3.5
     assert moved_y(hypotheses.HypothesisParams(), False) < -3.0

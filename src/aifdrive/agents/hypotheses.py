@@ -126,10 +126,10 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     # who runs across is committed to it: a pedestrian seen running (the belief's mean crossing speed, not each
     # particle's, so that a walker's faster particles keep their Reverse) does not turn round now
     running = jnp.abs(belief_lib.pedestrian_estimate(belief)[3]) > hp.runner_speed_mps
-    runner = seen_now & (hp.runner_speed_mps > 0) & running
-    rev_speed = jnp.where(runner, 0.0, rev_speed)
+    frozen = seen_now & (hp.runner_speed_mps > 0) & running
     if not hp.settled_reverse:
-        rev_speed = jnp.where(settled & standing_in_view(vy_now, seen_now, hp), 0.0, rev_speed)
+        frozen = frozen | (settled & standing_in_view(vy_now, seen_now, hp))
+    rev_speed = jnp.where(frozen, 0.0, rev_speed)
 
     def body(mean, k):
         t_s = (k + 1) * env.dt_s
