@@ -93,6 +93,8 @@ class Preferences:
                                      "flat across the pedestrian's path (fading over standoff_fade_m to the collision "
                                      "distance), so that sliding out of the path in front costs no more than staying")
     standoff_fade_m: float = ranged(0.25, 0.0, 10.0, open_lo=True, doc="with standoff_flat: the lateral fade")
+    check_first_step: bool = ranged(False, static=True,
+                                    doc="observation-aware: the first collision block is checked at its first step as well as its last")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
                                   doc="a pedestrian in view shows a hypothesis once it strays this far "
                                       "from the expected path")
@@ -156,6 +158,7 @@ class PedFeatures(NamedTuple):
     coll_k_max: jax.Array | None = None
     revealable: jax.Array | None = None  # (S_c, N) bool: seeing the particle there tells it apart from the expected
     standing: jax.Array | None = None  # (S_c, N) 1 where the rollout stands over a collision block (standing_blocks)
+    first_xy_m: jax.Array | None = None  # (N, 2) positions at the first step (observation-aware only)
 
 
 def strided_steps(horizon: int, stride: int) -> np.ndarray:
@@ -188,7 +191,9 @@ def pedestrian_features(ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams
     ref_y = (coll[..., 1] @ ref_w) / jnp.maximum(ref_w.sum(), 1e-12)  # (S_c,)
     strays = jnp.abs(coll[..., 1] - ref_y[:, None]) > prefs.reveal_dist_m
     revealable = ~seen_now[None] | strays
-    return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max, ck_min, ck_max, revealable, standing)
+    first = ped_xy_m[:, 0] if prefs.check_first_step else None
+    return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max, ck_min, ck_max, revealable, standing,
+                       first)
 
 
 def check_eye_above_occluder(env: EnvParams) -> None:
@@ -414,6 +419,8 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     look alike at the sighting part later. A particle never told apart is scored on the plan (open loop).
     With ``margin_speed_mps`` the soft margin of both branches shrinks with the ego's speed there (the
     reaction's: the speed it brakes from), except towards a standing particle ahead (``ahead_margin_m``).
+    With ``check_first_step`` the first block's o_c is also taken at the first step, the state the next
+    action leads to (no reaction starts that early, so both branches share it).
 
     Returns the open-loop P(o_c) (S_c, M) (as ``_collided_by_step``), the contingency (M,): sum_n w_n of
     min(0, cost of reacting - cost of going on) in nats (<= 0: what being able to react saves, comfort
@@ -468,6 +475,11 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
             vy0 = jnp.where(new, ego_v_mps[:, i, 1][:, None], vy0)
             cost_react = jnp.where(new, comfort[:, s][:, None], cost_react)
         oc, oc_step = oc_at(ex, ey, px, py, s, ego_v_mps[:, steps[s], 0][:, None])
+        if s == 0 and peds.first_xy_m is not None:  # the next state too: a runner can cross the bumper within a block
+            oc1, oc1_step = oc_at(ego_xy_m[:, 0, 0][:, None], ego_xy_m[:, 0, 1][:, None], peds.first_xy_m[None, :, 0],
+                                  peds.first_xy_m[None, :, 1], 0, ego_v_mps[:, 0, 0][:, None])
+            oc = jnp.maximum(oc, oc1)
+            oc_step = None if oc_step is None else jnp.maximum(oc_step, oc1_step)
         lag = (steps[s] + 1 - t_react).astype(jnp.float32)  # brake steps taken by step k_s
         bx, by = braked_position(x0, y0, vx0, vy0, lag, env)
         braked, braked_step = oc_at(bx, by, px, py, s, vx0)
