@@ -158,7 +158,7 @@ class PedFeatures(NamedTuple):
     coll_k_max: jax.Array | None = None
     revealable: jax.Array | None = None  # (S_c, N) bool: seeing the particle there tells it apart from the expected
     standing: jax.Array | None = None  # (S_c, N) 1 where the rollout stands over a collision block (standing_blocks)
-    first_xy_m: jax.Array | None = None  # (N, 2) positions at the first step (observation-aware only)
+    first_xy_m: jax.Array | None = None  # (2, N) x and y at the first step (check_first_step only)
 
 
 def strided_steps(horizon: int, stride: int) -> np.ndarray:
@@ -191,7 +191,7 @@ def pedestrian_features(ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams
     ref_y = (coll[..., 1] @ ref_w) / jnp.maximum(ref_w.sum(), 1e-12)  # (S_c,)
     strays = jnp.abs(coll[..., 1] - ref_y[:, None]) > prefs.reveal_dist_m
     revealable = ~seen_now[None] | strays
-    first = ped_xy_m[:, 0] if prefs.check_first_step else None
+    first = ped_xy_m[:, 0].T if prefs.check_first_step else None
     return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max, ck_min, ck_max, revealable, standing,
                        first)
 
@@ -476,8 +476,8 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
             cost_react = jnp.where(new, comfort[:, s][:, None], cost_react)
         oc, oc_step = oc_at(ex, ey, px, py, s, ego_v_mps[:, steps[s], 0][:, None])
         if s == 0 and peds.first_xy_m is not None:  # the next state too: a runner can cross the bumper within a block
-            oc1, oc1_step = oc_at(ego_xy_m[:, 0, 0][:, None], ego_xy_m[:, 0, 1][:, None], peds.first_xy_m[None, :, 0],
-                                  peds.first_xy_m[None, :, 1], 0, ego_v_mps[:, 0, 0][:, None])
+            oc1, oc1_step = oc_at(ego_xy_m[:, 0, 0][:, None], ego_xy_m[:, 0, 1][:, None], peds.first_xy_m[0][None],
+                                  peds.first_xy_m[1][None], 0, ego_v_mps[:, 0, 0][:, None])
             oc = jnp.maximum(oc, oc1)
             oc_step = None if oc_step is None else jnp.maximum(oc_step, oc1_step)
         lag = (steps[s] + 1 - t_react).astype(jnp.float32)  # brake steps taken by step k_s
