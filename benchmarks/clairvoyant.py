@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from aifdrive.agents import planner
 from aifdrive.evaluation import rollout
 from aifdrive.evaluation.spec import episode_seed, parse_set
 from aifdrive.world import scenario
@@ -42,20 +43,13 @@ N_ITERS = 10
 PENALTY_STEPS = 1000.0
 
 
-def knots_to_actions(knots, n_steps: int):
-    """(K, 2) knots -> (n_steps, 2) accelerations, linear between knots every KNOT_STEPS steps."""
-    pos = jnp.arange(n_steps) / KNOT_STEPS
-    i = jnp.floor(pos).astype(int)
-    f = (pos - i)[:, None]
-    return knots[i] * (1 - f) + knots[jnp.minimum(i + 1, knots.shape[0] - 1)] * f
-
-
 def make_scorer(env, margin_m: float):
     n_steps = int(env.max_steps)
+    interp = planner.knot_interpolation(n_steps, KNOT_STEPS)  # the planner's own noise interpolation
 
     def score(knots, s0, keys):
         """(steps to the goal or a penalty, closest footprint distance [m], passed) of one candidate."""
-        actions = knots_to_actions(knots, n_steps)
+        actions = interp @ knots
 
         def body(carry, x):
             s, closest = carry
@@ -76,7 +70,7 @@ def make_scorer(env, margin_m: float):
 
 def search(key, s0, keys, score, env):
     """Cross-entropy search over knots; returns (best cost in steps, its closest distance [m], passed)."""
-    n_knots = -(-int(env.max_steps) // KNOT_STEPS) + 1
+    n_knots = planner.knot_interpolation(int(env.max_steps), KNOT_STEPS).shape[1]
     lo = jnp.array([env.ego_accel_lon_min_mps2, -env.ego_accel_lat_max_mps2])
     hi = jnp.array([env.ego_accel_lon_max_mps2, env.ego_accel_lat_max_mps2])
     mean = jnp.zeros((n_knots, 2))

@@ -93,15 +93,20 @@ def smooth_noise(key, m: int, horizon: int, knot_every: int):
     Antithetic: the second half of the sequences mirrors the first (noise -eps beside +eps), a standard
     MPPI variance reduction that also halves the draws (random draws are a sizeable share of a planning step).
     """
-    n_knots = -(-horizon // knot_every) + 1
-    half = jax.random.normal(key, (-(-m // 2), n_knots, 2))
+    interp = knot_interpolation(horizon, knot_every)
+    half = jax.random.normal(key, (-(-m // 2), interp.shape[1], 2))
     knots = jnp.concatenate([half, -half])[:m]
+    return jnp.einsum("tk,mkc->mtc", interp, knots)
+
+
+def knot_interpolation(horizon: int, knot_every: int):
+    """Linear interpolation between knots every ``knot_every`` steps as a (T, ceil(T / knot_every) + 1) matrix:
+    one small matmul instead of two gathers."""
+    n_knots = -(-horizon // knot_every) + 1
     pos = jnp.arange(horizon) / knot_every
     lo = jnp.floor(pos).astype(jnp.int32)
     frac = pos - lo
-    # linear interpolation as a (T, n_knots) matrix: one small matmul instead of two gathers
-    interp = jax.nn.one_hot(lo, n_knots) * (1.0 - frac)[:, None] + jax.nn.one_hot(lo + 1, n_knots) * frac[:, None]
-    return jnp.einsum("tk,mkc->mtc", interp, knots)
+    return jax.nn.one_hot(lo, n_knots) * (1.0 - frac)[:, None] + jax.nn.one_hot(lo + 1, n_knots) * frac[:, None]
 
 
 def initial_std(pp: PlannerParams):
