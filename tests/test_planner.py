@@ -310,6 +310,43 @@ def test_the_first_step_check_sees_a_runner_cross_the_bumper_between_the_collisi
     assert cost[True] > 100.0
 
 
+@pytest.mark.parametrize("ahead_absorbing", [False, True])
+def test_the_first_step_check_is_skipped_only_where_it_changes_nothing(ahead_absorbing):
+    """``_with_first_step`` skips the first step's o_c when no particle is within reach; one particle at a
+    time on a grid round a few candidates' footprints (standing or not), it gives what the max of the
+    first step's o_c gives, also just outside and inside the reach."""
+    prefs = efe.Preferences(ahead_absorbing=ahead_absorbing)
+    ego = jnp.array([[0.0, 0.0], [0.3, 0.4], [-0.2, -0.1]])
+    speed = jnp.array([10.0, 2.0, 0.0])
+    gx, gy = jnp.meshgrid(jnp.linspace(-12.0, 12.0, 241), jnp.linspace(-9.0, 9.0, 181))  # 0.1 m apart
+    ped = jnp.stack([gx.ravel(), gy.ravel()])  # (2, P)
+    oc0 = jnp.array([[0.0], [0.2], [0.0]])  # the last step's o_c
+
+    def oc_at(standing):
+        def f(x, y, px, py, s, v):
+            args = (x, y, px, py, prefs, ENV, efe.speed_margin(v, prefs), standing[None])
+            if ahead_absorbing:
+                return efe.soft_collision_pairs(*args), None
+            return efe.soft_collision_split(*args)
+        return f
+
+    def both(px, py, standing):
+        st = jnp.array([standing])
+        f = oc_at(st)
+        oc_step = None if ahead_absorbing else oc0
+        skip = efe._with_first_step(oc0, oc_step, ego, speed, jnp.array([[px], [py]]), st, f, prefs, ENV)
+        full = f(ego[:, 0][:, None], ego[:, 1][:, None], jnp.array([[px]]), jnp.array([[py]]), 0, speed[:, None])
+        full = (jnp.maximum(oc0, full[0]), None if ahead_absorbing else jnp.maximum(oc0, full[1]))
+        return skip, full
+
+    for standing in (0.0, 1.0):
+        skip, full = jax.vmap(lambda px, py: both(px, py, standing))(ped[0], ped[1])
+        for a, b in zip(skip, full):
+            if b is not None:
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert float((full[0] > oc0[None]).mean()) > 0.01  # some particles are within reach
+
+
 @pytest.mark.parametrize("point_mass", [False, True])
 def test_the_reaction_brakes_exactly_as_the_world_does(point_mass):
     """efe.braked_position is the world's ego_step with the strongest brake and no lateral action, in

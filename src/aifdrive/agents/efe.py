@@ -93,7 +93,7 @@ class Preferences:
                                      "flat across the pedestrian's path (fading over standoff_fade_m to the collision "
                                      "distance), so that sliding out of the path in front costs no more than staying")
     standoff_fade_m: float = ranged(0.25, 0.0, 10.0, open_lo=True, doc="with standoff_flat: the lateral fade")
-    check_first_step: bool = ranged(False, static=True,
+    check_first_step: bool = ranged(True, static=True,
                                     doc="observation-aware: the first collision block is checked at its first step as well as its last")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
                                   doc="a pedestrian in view shows a hypothesis once it strays this far "
@@ -476,10 +476,8 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
             cost_react = jnp.where(new, comfort[:, s][:, None], cost_react)
         oc, oc_step = oc_at(ex, ey, px, py, s, ego_v_mps[:, steps[s], 0][:, None])
         if s == 0 and peds.first_xy_m is not None:  # the next state too: a runner can cross the bumper within a block
-            oc1, oc1_step = oc_at(ego_xy_m[:, 0, 0][:, None], ego_xy_m[:, 0, 1][:, None], peds.first_xy_m[0][None],
-                                  peds.first_xy_m[1][None], 0, ego_v_mps[:, 0, 0][:, None])
-            oc = jnp.maximum(oc, oc1)
-            oc_step = None if oc_step is None else jnp.maximum(oc_step, oc1_step)
+            oc, oc_step = _with_first_step(oc, oc_step, ego_xy_m[:, 0], ego_v_mps[:, 0, 0], peds.first_xy_m,
+                                           None if standing is None else standing[0], oc_at, prefs, env)
         lag = (steps[s] + 1 - t_react).astype(jnp.float32)  # brake steps taken by step k_s
         bx, by = braked_position(x0, y0, vx0, vy0, lag, env)
         braked, braked_step = oc_at(bx, by, px, py, s, vx0)
@@ -498,6 +496,35 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     per_oc = log_p0 - log_p1  # nats per unit of discounted o_c
     saving = jnp.minimum(per_oc * extra + cost_react, 0.0)  # (M, N): 0 where going on is cheaper
     return jnp.stack(p_nom), saving @ w, jnp.stack([p_vis[s] for s in vis_blocks]) if vis_blocks else None
+
+
+def _with_first_step(oc, oc_step, ego_xy_m, ego_vx_mps, ped_xy_m, standing, oc_at, prefs: Preferences,
+                     env: EnvParams):  # fmt: skip
+    """The first block's (oc, oc_step) (M, N), each the larger of its own and the first step's, where ego_xy_m
+    (M, 2), ego_vx_mps (M,) and ped_xy_m (2, N) are the first step's, standing (N,) the first block's (or None).
+
+    Skipped (lax.cond) when no particle comes within reach of the box round every candidate's footprint: there
+    the first step's o_c is 0 and the max changes nothing, so the result is the same and the (M, N) slab is
+    spared in almost every step (on one core, +4 ms a step at M = 400, N = 500 where it runs)."""
+    half_l, half_w = 0.5 * env.ego_length_m, 0.5 * env.ego_width_m
+    px, py = ped_xy_m
+    dx = jnp.maximum(jnp.maximum(ego_xy_m[:, 0].min() - half_l - px, px - ego_xy_m[:, 0].max() - half_l), 0.0)
+    dy = jnp.maximum(jnp.maximum(ego_xy_m[:, 1].min() - half_w - py, py - ego_xy_m[:, 1].max() - half_w), 0.0)
+    gap_m = jnp.sqrt(dx * dx + dy * dy)
+    # o_c > 0 needs a gap under collision_dist + margin (the margin at most safety_margin); towards a standing
+    # particle, the ahead margin's under collision_dist + ahead_margin (the stand-off's: dx under that, dy under
+    # collision_dist)
+    near = gap_m < env.collision_dist_m + prefs.safety_margin_m
+    if standing is not None:
+        near = near | ((standing > 0) & (gap_m < 2.0 * env.collision_dist_m + prefs.ahead_margin_m))
+    near = jnp.any(near)
+
+    def check(oc, oc_step):
+        oc1, oc1_step = oc_at(ego_xy_m[:, 0][:, None], ego_xy_m[:, 1][:, None], px[None], py[None], 0,
+                              ego_vx_mps[:, None])
+        return jnp.maximum(oc, oc1), None if oc_step is None else jnp.maximum(oc_step, oc1_step)
+
+    return jax.lax.cond(near, check, lambda oc, oc_step: (oc, oc_step), oc, oc_step)
 
 
 def lane_blocked(ego_xy_m, peds: PedFeatures, prefs: Preferences, env: EnvParams):
