@@ -294,20 +294,21 @@ def test_a_hidden_pedestrian_seen_in_time_to_stop_for_costs_less_than_one_seen_t
 
 def test_the_first_step_check_sees_a_runner_cross_the_bumper_between_the_collision_steps():
     """A runner in view crosses just in front of a standing car at 8 m/s: inside the collision distance at the
-    first step, 2.4 m across by the block's last step. Checked at the last step alone it costs nothing;
-    with ``check_first_step`` it is a collision."""
+    first step, 2.4 m across by the first block's last step, where the collision steps alone see nothing.
+    The first step is checked as well: it is a collision."""
     n_t = 40
     xy = jnp.zeros((1, n_t, 2))
     v = jnp.zeros((1, n_t, 2))
     front_m = 0.5 * ENV.ego_length_m + 0.5
     ped = jnp.stack([jnp.full(n_t, front_m), 0.8 * jnp.arange(n_t)], -1)[None]
-    cost = {}
-    for check in (False, True):
-        prefs = efe.Preferences(check_first_step=check, use_epistemic=False)
-        _, sums = efe.expected_free_energy(_terms(xy, v, jnp.zeros_like(v), ped, jnp.ones(1), prefs, jnp.ones(1, bool)), prefs)
-        cost[check] = float(sums["collision"][0] + sums["contingency"][0])
-    assert cost[False] < 1e-3
-    assert cost[True] > 100.0
+    prefs = efe.Preferences(use_epistemic=False)
+    steps = efe.strided_steps(n_t, prefs.ped_term_stride)
+    standing_still = efe.speed_margin(jnp.zeros(()), prefs)  # the car's soft margin at rest
+    at_steps = efe.soft_collision_pairs(xy[0, steps, 0], xy[0, steps, 1], ped[0, steps, 0], ped[0, steps, 1], prefs,
+                                        ENV, standing_still)  # fmt: skip
+    assert float(at_steps.max()) < 1e-3
+    _, sums = efe.expected_free_energy(_terms(xy, v, jnp.zeros_like(v), ped, jnp.ones(1), prefs, jnp.ones(1, bool)), prefs)
+    assert float(sums["collision"][0] + sums["contingency"][0]) > 100.0
 
 
 @pytest.mark.parametrize("ahead_absorbing", [False, True])

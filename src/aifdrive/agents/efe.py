@@ -93,8 +93,6 @@ class Preferences:
                                      "flat across the pedestrian's path (fading over standoff_fade_m to the collision "
                                      "distance), so that sliding out of the path in front costs no more than staying")
     standoff_fade_m: float = ranged(0.25, 0.0, 10.0, open_lo=True, doc="with standoff_flat: the lateral fade")
-    check_first_step: bool = ranged(True, static=True,
-                                    doc="observation-aware: the first collision block is checked at its first step as well as its last")
     reveal_dist_m: float = ranged(0.5, 0.0, 10.0,
                                   doc="a pedestrian in view shows a hypothesis once it strays this far "
                                       "from the expected path")
@@ -158,7 +156,7 @@ class PedFeatures(NamedTuple):
     coll_k_max: jax.Array | None = None
     revealable: jax.Array | None = None  # (S_c, N) bool: seeing the particle there tells it apart from the expected
     standing: jax.Array | None = None  # (S_c, N) 1 where the rollout stands over a collision block (standing_blocks)
-    first_xy_m: jax.Array | None = None  # (2, N) x and y at the first step (check_first_step only)
+    first_xy_m: jax.Array | None = None  # (2, N) x and y at the first step (observation-aware only)
 
 
 def strided_steps(horizon: int, stride: int) -> np.ndarray:
@@ -191,9 +189,8 @@ def pedestrian_features(ped_xy_m, ped_weight, prefs: Preferences, env: EnvParams
     ref_y = (coll[..., 1] @ ref_w) / jnp.maximum(ref_w.sum(), 1e-12)  # (S_c,)
     strays = jnp.abs(coll[..., 1] - ref_y[:, None]) > prefs.reveal_dist_m
     revealable = ~seen_now[None] | strays
-    first = ped_xy_m[:, 0].T if prefs.check_first_step else None
     return PedFeatures(ped_weight, coll[..., 0], coll[..., 1], vis, k_min, k_max, ck_min, ck_max, revealable, standing,
-                       first)
+                       ped_xy_m[:, 0].T)
 
 
 def check_eye_above_occluder(env: EnvParams) -> None:
@@ -419,8 +416,9 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
     look alike at the sighting part later. A particle never told apart is scored on the plan (open loop).
     With ``margin_speed_mps`` the soft margin of both branches shrinks with the ego's speed there (the
     reaction's: the speed it brakes from), except towards a standing particle ahead (``ahead_margin_m``).
-    With ``check_first_step`` the first block's o_c is also taken at the first step, the state the next
-    action leads to (no reaction starts that early, so both branches share it).
+    The first block's o_c is also taken at the first step, the state the next action leads to, where a runner
+    can cross the bumper between the collision steps (no reaction starts that early, so both branches share
+    it; skipped where no particle is within reach, ``_with_first_step``).
 
     Returns the open-loop P(o_c) (S_c, M) (as ``_collided_by_step``), the contingency (M,): sum_n w_n of
     min(0, cost of reacting - cost of going on) in nats (<= 0: what being able to react saves, comfort
