@@ -473,7 +473,7 @@ def contingent_terms(ego_xy_m, ego_v_mps, peds: PedFeatures, prefs: Preferences,
             vy0 = jnp.where(new, ego_v_mps[:, i, 1][:, None], vy0)
             cost_react = jnp.where(new, comfort[:, s][:, None], cost_react)
         oc, oc_step = oc_at(ex, ey, px, py, s, ego_v_mps[:, steps[s], 0][:, None])
-        if s == 0 and peds.first_xy_m is not None:  # the next state too: a runner can cross the bumper within a block
+        if s == 0:  # the next state too: a runner can cross the bumper within a block
             oc, oc_step = _with_first_step(oc, oc_step, ego_xy_m[:, 0], ego_v_mps[:, 0, 0], peds.first_xy_m,
                                            None if standing is None else standing[0], oc_at, prefs, env)
         lag = (steps[s] + 1 - t_react).astype(jnp.float32)  # brake steps taken by step k_s
@@ -504,11 +504,11 @@ def _with_first_step(oc, oc_step, ego_xy_m, ego_vx_mps, ped_xy_m, standing, oc_a
     Skipped (lax.cond) when no particle comes within reach of the box round every candidate's footprint: there
     the first step's o_c is 0 and the max changes nothing, so the result is the same and the (M, N) slab is
     spared in almost every step (on one core, +4 ms a step at M = 400, N = 500 where it runs)."""
-    half_l, half_w = 0.5 * env.ego_length_m, 0.5 * env.ego_width_m
     px, py = ped_xy_m
-    dx = jnp.maximum(jnp.maximum(ego_xy_m[:, 0].min() - half_l - px, px - ego_xy_m[:, 0].max() - half_l), 0.0)
-    dy = jnp.maximum(jnp.maximum(ego_xy_m[:, 1].min() - half_w - py, py - ego_xy_m[:, 1].max() - half_w), 0.0)
-    gap_m = jnp.sqrt(dx * dx + dy * dy)
+    # the footprint at the candidate position nearest each particle, per axis, is the box's nearest point
+    near_x = jnp.clip(px, ego_xy_m[:, 0].min(), ego_xy_m[:, 0].max())
+    near_y = jnp.clip(py, ego_xy_m[:, 1].min(), ego_xy_m[:, 1].max())
+    _, _, gap_m = _footprint_gaps(near_x, near_y, px, py, env)
     # o_c > 0 needs a gap under collision_dist + margin (the margin at most safety_margin); towards a standing
     # particle, the ahead margin's under collision_dist + ahead_margin (the stand-off's: dx under that, dy under
     # collision_dist)
