@@ -5,10 +5,11 @@ The episode is ``aifdrive evaluate --seed 0``'s episode EPISODE of MODE, or with
 episode of ``aifdrive run --mode MODE --seed S``; world parameters after the time,
 agent parameters after ``--`` (as ``benchmarks/world_variants.py``). At T_S the agent's own step is
 repeated (belief update with the settling rule, injection, rollouts) and every candidate is scored by its
-cost function. Classes: normal standing / normal walking (|v_y| > 0.3 m/s in the filter) / Surge / Reverse /
-Freeze, each split into seen and hidden now; each class's "collision + contingency" is the risk term
-with only that class's weight (what a particle reveals still judged against all the expected particles in
-view, as the agent does), so the classes add up to the candidate's risk term.
+cost function; the filter's lateral velocity is printed as weighted quantiles beside the pedestrian's.
+Classes: normal standing / normal walking (|v_y| > 0.3 m/s in the filter) / Surge / Reverse / Freeze, each
+split into seen and hidden now; each class's "collision + contingency" is the risk term with only that
+class's weight (what a particle reveals still judged against all the expected particles in view, as the
+agent does), so the classes add up to the candidate's risk term.
 
     python benchmarks/probe_efe.py turning_back 7 8.0
     python benchmarks/probe_efe.py sudden_stop 2 10.0
@@ -55,6 +56,13 @@ def candidates(plan, horizon: int) -> dict:
                 a[:, 0], a[:n, 1], a[n : n + 5, 1] = lon, 3.0 * sign, -3.0 * sign
                 out[f"swerve {side} lon {lon:g} n {n}"] = a
     return out
+
+
+def weighted_quantiles(x, w, qs=(0.1, 0.25, 0.5, 0.75, 0.9)) -> list[float]:
+    """Quantiles of the particles' values x (N,) under their weights w (N,), each a particle's value."""
+    order = np.argsort(x)
+    cum = np.cumsum(w[order]) / max(w.sum(), 1e-12)
+    return [round(float(x[order][min(np.searchsorted(cum, q), len(x) - 1)]), 2) for q in qs]
 
 
 def main(argv: list[str]) -> None:
@@ -120,6 +128,8 @@ def main(argv: list[str]) -> None:
     print(f"t = {t_s} s: ego at ({float(obs[0]):.2f}, {float(obs[1]):.2f}) m, v ({float(obs[2]):.2f}, {float(obs[3]):.2f}) m/s; "
           f"pedestrian at ({float(state.ped.x_m):.2f}, {float(state.ped.y_m):.2f}) m; weight seen now {share[seen_np].sum():.2f}")  # fmt: skip
     print("weight by class: " + ", ".join(f"{k} {share[v].sum():.3f}" for k, v in classes.items()))
+    print(f"filter lateral velocity, weighted quantiles 10/25/50/75/90 %: {weighted_quantiles(np.asarray(bel.mean[:, 3]), share)} m/s "
+          f"(the pedestrian's: {float(state.ped.vy_mps):.2f})")  # fmt: skip
     g, terms = scored(np.ones_like(w))
     for i, name in enumerate(cands):
         print(f"  {name:22s} G {g[i]:8.1f}  " + " ".join(f"{k} {terms[k][i]:.1f}" for k in terms))

@@ -69,7 +69,7 @@ class BeliefParams:
     init_pos_std_m: float = ranged(0.5, 0.0, 10.0, open_lo=True, doc="position std at the anchor")
     init_vel_std_mps: float = ranged(0.5, 0.0, 20.0, open_lo=True, doc="velocity std at the anchor")
     # -- observation model
-    meas_std_m: float = ranged(0.2, 0.0, 10.0, open_lo=True, doc="R = meas_std^2 I; > 0 even for a noiseless world")
+    meas_std_m: float = ranged(0.05, 0.0, 10.0, open_lo=True, doc="R = meas_std^2 I; > 0 even for a noiseless world")
     p_detect: float = ranged(0.99, 0.0, 1.0, open_lo=True, doc="P(o_p=1 | z=1, predicted visible); < 1")
     p_false_alarm: float = ranged(1e-3, 0.0, 1.0, open_lo=True, doc="P(o_p=1 | z=0, or z=1 predicted hidden); < p_detect")
     clutter_density_per_m2: float = ranged(2.5e-3, 0.0, 1e3, open_lo=True,
