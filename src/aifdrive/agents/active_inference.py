@@ -59,9 +59,8 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
 
 # The overrides that give the paper's open-loop planner: observation-aware planning and the settle rule off, and
 # every passing option at its off value, on the open-loop planners' 0.4 s grid, with that planner's filter
-# (measurement noise 0.2 m; docs/model.md). With the
-# heading-limited ego (world ego_point_mass=False) its actions are those of the planner before any of these existed,
-# bit for bit (tests/test_planner.py).
+# (measurement noise 0.2 m; docs/model.md). With the heading-limited ego (world ego_point_mass=False) its
+# actions are those of the planner before any of these existed, bit for bit (tests/test_planner.py).
 OPEN_LOOP = dict(observation_aware=False, settle_s=0.0, lateral_primitive_share=0.0, crawl_speed_mps=0.0,
                  surge_until_settled=False, ahead_absorbing=True, lane_free_ahead_m=0.0, settled_rollout_factor=1.0,
                  standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25, ped_term_stride=4,
