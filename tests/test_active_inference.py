@@ -125,12 +125,13 @@ def test_a_settled_pedestrian_in_view_does_not_walk_back_now_unless_settled_reve
     assert np.all(moved_y(jnp.array(True), hypotheses.HypothesisParams(settled_reverse=True)) < -0.5)
 
 
-def _runner_reverse_y(hp, seen: bool):
-    """y (T = 30,) of a Reverse that starts now, over 3 s, for a particle running across at 6 m/s from y = 3 m."""
+def _runner_reverse_y(hp, seen: bool, vy_mps: float = 6.0):
+    """y (T = 30,) of a Reverse that starts now, over 3 s, for a particle crossing at ``vy_mps`` (6 m/s: running
+    across) from y = 3 m."""
     n = 2
-    mean = jnp.array([[12.0, 3.0, 0.0, 6.0]] * n)
+    mean = jnp.array([[12.0, 3.0, 0.0, vy_mps]] * n)
     bel = belief_lib.Belief(jnp.full(n, -jnp.log(n)), jnp.ones(n), mean, jnp.broadcast_to(jnp.eye(4), (n, 4, 4)),
-                            mean, jnp.ones(n, bool), jnp.full(n, 6.0))  # fmt: skip
+                            mean, jnp.ones(n, bool), jnp.full(n, vy_mps))  # fmt: skip
     man = jnp.full(n, hypotheses.REVERSE, jnp.int32)
     xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 30, hp, belief_lib.BeliefParams(),
                                       make_params("random"), jnp.full(n, seen), jnp.array(False))  # fmt: skip
@@ -160,6 +161,20 @@ def test_a_runner_in_view_does_not_turn_back():
     assert 0.0 < moved_y(hypotheses.HypothesisParams(), True) < 3.5
     assert moved_y(hypotheses.HypothesisParams(), False) < -3.0
     assert moved_y(hypotheses.HypothesisParams(runner_speed_mps=0.0), True) < -3.0
+
+
+def test_a_pedestrian_in_view_walking_back_does_not_set_out_again():
+    """A pedestrian seen walking back to the kerb at 2 m/s (faster than returner_speed_mps) does not set out again:
+    the Reverse of its particles freezes, so they only slow to a stop further back. Out of view, with the rule off
+    (0), or stepping back as slowly as a hesitant pedestrian (0.5 m/s), they walk out again."""
+
+    def moved_y(hp, seen, vy_mps=-2.0):  # over a 3 s rollout whose Reverse starts now
+        return float(_runner_reverse_y(hp, seen, vy_mps)[-1] - 3.0)
+
+    assert -1.5 < moved_y(hypotheses.HypothesisParams(), True) < -0.5
+    assert moved_y(hypotheses.HypothesisParams(), False) > 2.0
+    assert moved_y(hypotheses.HypothesisParams(returner_speed_mps=0.0), True) > 2.0
+    assert moved_y(hypotheses.HypothesisParams(), True, -0.5) > 0.5
 
 
 def test_unknown_or_bad_agent_parameters_are_refused():

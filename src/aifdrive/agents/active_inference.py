@@ -64,7 +64,8 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
 OPEN_LOOP = dict(observation_aware=False, settle_s=0.0, lateral_primitive_share=0.0, crawl_speed_mps=0.0,
                  surge_until_settled=False, ahead_absorbing=True, lane_free_ahead_m=0.0, settled_rollout_factor=1.0,
                  standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25, ped_term_stride=4,
-                 epistemic_stride=8, reverse_max_speed_mps=0.0, runner_speed_mps=0.0, meas_std_m=0.2)  # fmt: skip
+                 epistemic_stride=8, reverse_max_speed_mps=0.0, runner_speed_mps=0.0, returner_speed_mps=0.0,
+                 meas_std_m=0.2)  # fmt: skip
 
 
 class AIFState(NamedTuple):

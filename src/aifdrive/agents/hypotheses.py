@@ -42,6 +42,10 @@ class HypothesisParams:
     runner_speed_mps: float = ranged(3.0, 0.0, 20.0,
                                      doc="a pedestrian in view crossing faster than this (the belief's mean) runs and does "
                                          "not turn back: its particles' Reverse freezes instead; 0: every one may")
+    returner_speed_mps: float = ranged(1.0, 0.0, 20.0,
+                                       doc="a pedestrian in view walking back towards the truck's kerb faster than this (the "
+                                           "belief's mean) does not set out again: its particles' Reverse freezes; "
+                                           "0: every one may")
     rollout_hazard_per_s: float = ranged(0.05, 0.0, 100.0,
                                          doc="rate at which a standing normal particle starts to cross in a rollout")
     settled_rollout_factor: float = ranged(0.1, 0.0, 1.0,
@@ -113,7 +117,8 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     Normal particles keep their filtered lateral velocity; a standing one starts crossing after an
     Exp(rollout_hazard) waiting time (one draw per planning step); injected ones switch to their
     maneuver at ``onset_s`` (a Reverse at no more than ``reverse_max_speed_mps``; a pedestrian seen running, faster
-    than ``runner_speed_mps``, does not turn back: the Reverse of its particles in view freezes).
+    than ``runner_speed_mps``, does not turn back, and one seen walking back faster than ``returner_speed_mps``
+    does not set out again: the Reverse of its particles in view freezes).
     """
     n = belief.mean.shape[0]
     hazard = hp.rollout_hazard_per_s * jnp.where(settled, hp.settled_rollout_factor, 1.0)
@@ -124,9 +129,12 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     cap = jnp.where(hp.reverse_max_speed_mps > 0, hp.reverse_max_speed_mps, jnp.inf)
     rev_speed = jnp.clip(rev_speed, -cap, cap)
     # who runs across is committed to it: a pedestrian seen running (the belief's mean crossing speed, not each
-    # particle's, so that a walker's faster particles keep their Reverse) does not turn round now
-    running = jnp.abs(belief_lib.pedestrian_estimate(belief)[3]) > hp.runner_speed_mps
+    # particle's, so that a walker's faster particles keep their Reverse) does not turn round now; nor does one
+    # seen walking back to the kerb (faster than a hesitant step back) set out again
+    mean_vy = belief_lib.pedestrian_estimate(belief)[3]
+    running = jnp.abs(mean_vy) > hp.runner_speed_mps
     frozen = seen_now & (hp.runner_speed_mps > 0) & running
+    frozen = frozen | (seen_now & (hp.returner_speed_mps > 0) & (mean_vy < -hp.returner_speed_mps))
     if not hp.settled_reverse:
         frozen = frozen | (settled & standing_in_view(vy_now, seen_now, hp))
     rev_speed = jnp.where(frozen, 0.0, rev_speed)
