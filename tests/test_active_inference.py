@@ -125,7 +125,7 @@ def test_a_settled_pedestrian_in_view_does_not_walk_back_now_unless_settled_reve
     assert np.all(moved_y(jnp.array(True), hypotheses.HypothesisParams(settled_reverse=True)) < -0.5)
 
 
-def _runner_reverse_y(hp, seen: bool, vy_mps: float = 6.0):
+def _reverse_y(hp, seen: bool, vy_mps: float = 6.0):
     """y (T = 30,) of a Reverse that starts now, over 3 s, for a particle crossing at ``vy_mps`` (6 m/s: running
     across) from y = 3 m."""
     n = 2
@@ -143,7 +143,7 @@ def test_a_runner_who_turns_back_walks_back():
     it is moving back at about 3 m/s, not 6; with the cap off (0) it runs back at its own speed."""
 
     def back_speed(hp):  # m/s over the last second of a 3 s rollout, towards the kerb
-        y = _runner_reverse_y(hp, True)
+        y = _reverse_y(hp, True)
         return float(y[-11] - y[-1])
 
     walks = hypotheses.HypothesisParams(runner_speed_mps=0.0)  # a runner in view may turn back
@@ -156,7 +156,7 @@ def test_a_runner_in_view_does_not_turn_back():
     its particles freezes, so they only slow to a stop ahead. Out of view, or with the rule off (0), they walk back."""
 
     def moved_y(hp, seen):  # over a 3 s rollout whose Reverse starts now
-        return float(_runner_reverse_y(hp, seen)[-1] - 3.0)
+        return float(_reverse_y(hp, seen)[-1] - 3.0)
 
     assert 0.0 < moved_y(hypotheses.HypothesisParams(), True) < 3.5
     assert moved_y(hypotheses.HypothesisParams(), False) < -3.0
@@ -169,7 +169,7 @@ def test_a_pedestrian_in_view_walking_back_does_not_set_out_again():
     (0), or stepping back as slowly as a hesitant pedestrian (0.5 m/s), they walk out again."""
 
     def moved_y(hp, seen, vy_mps=-2.0):  # over a 3 s rollout whose Reverse starts now
-        return float(_runner_reverse_y(hp, seen, vy_mps)[-1] - 3.0)
+        return float(_reverse_y(hp, seen, vy_mps)[-1] - 3.0)
 
     assert -1.5 < moved_y(hypotheses.HypothesisParams(), True) < -0.5
     assert moved_y(hypotheses.HypothesisParams(), False) > 2.0
