@@ -32,8 +32,9 @@ class AIFParams:
     The pedestrian terms run on a 0.6 s grid (``ped_term_stride`` = 6, ``epistemic_stride`` = 12), coarser than the
     open-loop planners' 0.4 s: the contingency's pair work is about three open-loop evaluations, and at 0.6 s a
     step fits the paper's time budget while the ego below 10.8 m/s cannot skip the 6.5 m zone where o_c = 1
-    between two checks (at 12 m/s it skips 0.7 m of it, but not the 8.5 m where the full-speed margin's o_c > 0); the lateral primitives crawl at 1.5 m/s, not 2 (docs/model.md, "A coarser grid for the
-    active-inference agent").
+    between two checks (at 12 m/s it skips 0.7 m of it, but not the 8.5 m where the full-speed margin's o_c > 0);
+    the lateral primitives crawl at 1.5 m/s, not 2 (docs/model.md, "A coarser grid for the active-inference
+    agent").
 
     The agent prefers 12 m/s (``desired_speed_mps``; the shared default, 10 m/s, is the paper's start speed) and prices
     a collision at -175 nats (``collision_log_prob``, -100 shared): the paper's agent, its belief decayed, speeds up
@@ -66,7 +67,8 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
 # The overrides that give the paper's open-loop planner: observation-aware planning and the settle rule off, and
 # every passing option at its off value, on the open-loop planners' 0.4 s grid, with that planner's filter
 # (measurement noise 0.2 m; docs/model.md) and the shared preferences' speed and collision price. With the
-# heading-limited ego (world ego_point_mass=False) its actions are those of the planner before any of these existed, bit for bit (tests/test_planner.py).
+# heading-limited ego (world ego_point_mass=False) its actions are those of the planner before any of these
+# existed, bit for bit (tests/test_planner.py).
 OPEN_LOOP = dict(observation_aware=False, settle_s=0.0, lateral_primitive_share=0.0, crawl_speed_mps=0.0,
                  surge_until_settled=False, ahead_absorbing=True, lane_free_ahead_m=0.0, settled_rollout_factor=1.0,
                  standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25, ped_term_stride=4,
