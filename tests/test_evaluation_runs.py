@@ -168,15 +168,15 @@ def short_world(tmp_path_factory):
     return out, cfg
 
 
-def test_world_overrides_reach_every_episode_and_the_agents_model(short_world):
+def test_world_overrides_reach_every_episode_not_the_built_agent(short_world):
     out, cfg = short_world
     rows = store.csv_to_rows(read(out, "episodes.csv"))
     assert len(rows) == 2 * len(MODES) and max(r["n_steps"] for r in rows) == 20  # every mode's world
     assert all(r["timed_out"] or r["collided"] for r in rows)
-    assert batch._AGENTS[(cfg.agent, cfg.world)].params.model_max_steps == 20  # the agent the batches ran
+    assert batch._AGENTS[cfg.agent].params.model_max_steps == 150  # built for no world: episodes show it theirs
     config = json.loads(read(out, "manifest.json"))["config"]
     assert config["world_overrides"] == {"max_steps": 20} and config["world"]["max_steps"] == 20
-    assert config["agent_params"] == {"model_max_steps": 20}  # the agent's model
+    assert config["agent_params"] == {"model_max_steps": 150}  # the agent the batches ran
     assert json.loads(read(out, "summary.json"))["world_overrides"] == {"max_steps": 20}
     assert "seen, world max_steps=20, 2 episodes per mode" in read(out, "table.md")
 
@@ -209,7 +209,8 @@ def test_reproduce_and_its_ablation_run_every_configuration_in_the_overridden_wo
     assert len(runs) == len(sweeps.ablation_configs())
     for r in runs:
         config = json.loads(read(r, "manifest.json"))["config"]
-        assert config["world_overrides"] == {"max_steps": 20} and config["agent_params"] == {"model_max_steps": 20}
+        # the world reaches each episode; the agent is built for none (what it sees comes with each episode)
+        assert config["world_overrides"] == {"max_steps": 20} and config["agent_params"] == {"model_max_steps": 150}
         assert max(row["n_steps"] for row in store.csv_to_rows(read(r, "episodes.csv"))) == 20
     assert json.loads(read(tmp_path, "manifest.json"))["config"]["world_overrides"] == {"max_steps": 20}
     assert "world overrides {'max_steps': 20}" in path.read_text()

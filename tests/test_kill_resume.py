@@ -39,8 +39,8 @@ VOLATILE_COLUMNS = ("mean_plan_ms",)  # batch files, episodes.csv: wall time per
 # manifest.json "execution": when and how fast each call ran, how many processes it used (fewer on a
 # resume with fewer batches left), and the account of batches a kill cut short
 VOLATILE_EXECUTION = ("created", "wall_s", "episodes_run", "episodes_per_s", "batch_compute_s",
-                      "batch_episode_slots", "compile_s", "workers")  # fmt: skip
-VOLATILE_TOP = ("created",)  # reproduce's own manifest.json
+                      "batch_episode_slots", "compile_s", "xla", "workers")  # fmt: skip
+VOLATILE_TOP = ("created", "totals")  # reproduce's and the sweeps' own manifest.json
 VOLATILE_LINES = ("- wall time", "- batch compute", "- estimated wall time")  # REPRODUCTION.md
 
 TINY_AIF = ["--set", "n_particles=8", "--set", "n_policies=8", "--set", "n_elites=2", "-p", "max_steps=30"]

@@ -42,7 +42,8 @@ def test_visibility_matches_brute_force_sampling_of_the_segment():
 
 
 @settings(max_examples=150, deadline=None, database=None)  # no .hypothesis/ folder in the tree
-@given(st.lists(st.floats(-20, 30, allow_nan=False, width=32), min_size=4, max_size=4))
+# no subnormals: XLA on the CPU flushes them to zero, NumPy does not, and a point at -1e-45 is then both in and out
+@given(st.lists(st.floats(-20, 30, allow_nan=False, allow_subnormal=False, width=32), min_size=4, max_size=4))
 def test_segment_test_is_symmetric_and_a_zero_length_segment_is_a_point(xs):
     p0, p1 = jnp.array(xs[:2]), jnp.array(xs[2:])
     assert bool(_hits(p0, p1, LO, HI)) == bool(_hits(p1, p0, LO, HI))

@@ -146,7 +146,8 @@ def run(
     typer.echo(
         f"{agent_.name}, {mode.value} ({s['ped_mode']}) seed {seed}: {s['outcome']}, {pt}, "
         f"min distance {s['min_distance_m']:.2f} m, min TTC {s['min_ttc_s']:.2f} s, "
-        f"act {s['mean_plan_ms']:.1f} ms/step (compile {s['compile_s']:.0f} s) -> {out}"
+        f"act {s['mean_plan_ms']:.1f} ms/step (compile {s['compile_s']:.1f} s, {s['xla_compiles']['cache_hits']} of "
+        f"{s['xla_compiles']['n']} XLA compilations from the cache) -> {out}"
     )
 
 

@@ -57,10 +57,14 @@ def check_ranges(obj) -> None:
 
 
 def replace(obj, **changes):
-    """``dataclasses.replace`` that names unknown fields instead of a TypeError."""
-    unknown = set(changes) - {f.name for f in fields(obj)}
+    """``dataclasses.replace`` that names unknown fields instead of a TypeError. An integer given for a
+    float field becomes a float, so that a leaf's dtype (and with it the compiled program) does not depend on
+    how a value was spelt (``rho_h=0`` or ``rho_h=0.0``)."""
+    types = {f.name: f.type if isinstance(f.type, str) else f.type.__name__ for f in fields(obj)}
+    unknown = set(changes) - set(types)
     if unknown:
         raise ValueError(f"unknown {type(obj).__name__} field(s): {', '.join(sorted(unknown))}")
+    changes = {k: float(v) if types[k] == "float" and type(v) is int else v for k, v in changes.items()}
     return dataclasses.replace(obj, **changes)
 
 

@@ -2,9 +2,12 @@
 and sweep bookkeeping so that a worker process loads only this, the spec and the store.
 
 A batch is one jitted ``lax.map`` of ``rollout.outcome`` (an episode as a ``while_loop`` that stops when
-it ends) over a fixed batch size: a short last batch is padded, so each worker compiles once per
-configuration. The world parameters are an argument, not a constant, so one compiled function serves
-every mode. Compiled functions and built agents are cached per worker process.
+it ends) over a fixed batch size: a short last batch is padded. Everything numeric is an argument, not a
+constant: the episodes' keys, the agent's parameters, and one world per episode (``world.worlds``; the agent
+sees each world's geometry at its start, ``agents.base.with_world``). So a worker compiles once per agent kind
+and set of static shapes (M, N, K, T, max_steps, batch size, the static flags), and every mode, sweep point,
+robustness level and world variant reuses that executable. Compiled functions and built agents are cached per
+worker process, and JAX's persistent cache (``executor``) serves a later process.
 """
 
 from __future__ import annotations
@@ -14,8 +17,9 @@ from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
-from aifdrive.evaluation import store
+from aifdrive.evaluation import compiles, store
 from aifdrive.evaluation.spec import AgentSpec, EvalConfig, episode_seed
+from aifdrive.world import worlds as worlds_lib
 from aifdrive.world.params import MODE_NAMES, NONE, make_params
 
 DEFAULT_BATCH = 8
@@ -27,24 +31,24 @@ class BatchTask(NamedTuple):
     episodes: tuple[int, ...]
     seeds: tuple[int, ...]
     batch_size: int  # padded to this
-    world: tuple[tuple[str, Any], ...] = ()  # world overrides (EvalConfig.world): the episodes' and the agent's
+    world: tuple[tuple[str, Any], ...] = ()  # world overrides (EvalConfig.world) of every episode's world
 
 
-_AGENTS: dict = {}  # per worker process: (AgentSpec, world overrides) -> agent
-_COMPILED: dict = {}  # per worker process: agent + world overrides + parameter structure + batch size -> executable
+_AGENTS: dict = {}  # per worker process: AgentSpec -> agent (its model of a world comes with each episode)
+_COMPILED: dict = {}  # per worker process: agent kind + signatures of its parameters and the worlds -> executable
 
 
-def _batch_outcomes(init, act, name, max_steps, keys, params, env):
-    """``rollout.outcome`` of each key (B,), plus the pedestrian's drawn mode: {metric: (B,) array}."""
+def _batch_outcomes(agent, max_steps, keys, params, worlds):
+    """``rollout.outcome`` of each (key, world) pair (B,), plus the pedestrian's drawn mode: {metric: (B,)}."""
     import jax
     import jax.numpy as jnp
 
-    from aifdrive.agents.base import Agent
     from aifdrive.evaluation import rollout
 
-    agent = Agent(name, params, init, act)
+    agent = agent._replace(params=params)
 
-    def one(key):
+    def one(key_env):
+        key, env = key_env
         out = rollout.outcome(key, agent, env, max_steps=max_steps)
         ped = rollout.initial_state(key, env).ped
         out["ped_mode"] = jnp.where(ped.exists, ped.mode, NONE)
@@ -52,7 +56,7 @@ def _batch_outcomes(init, act, name, max_steps, keys, params, env):
 
     # one episode after another (lax.map), not a vmap: each stops when it ends, and on the CPU a vmapped
     # planner step costs more per episode than a single one
-    return jax.lax.map(one, keys)
+    return jax.lax.map(one, (keys, worlds))
 
 
 def _keys(seeds: Sequence[int]):
@@ -63,52 +67,62 @@ def _keys(seeds: Sequence[int]):
 
 
 def _signature(tree) -> tuple:
-    """Structure, shapes and dtypes of a pytree: what a compiled function is specialised on."""
+    """Structure (static fields included), shapes and dtypes of a pytree: what a compiled function is
+    specialised on."""
     import jax
 
     leaves, treedef = jax.tree.flatten(tree)
     return treedef, tuple((np.shape(x), str(getattr(x, "dtype", type(x).__name__))) for x in leaves)
 
 
-def _compiled(spec: AgentSpec, world: tuple, batch_size: int, env) -> tuple[Any, Any, float]:
-    """(agent, compiled batch function (keys, env) -> outcomes, compile seconds: 0 when already compiled
-    in this process). The agent's parameters (its model of the world with the overrides ``world``
-    included) are compile-time constants (folding them makes a planning step cheaper, against one
-    compile per configuration and worker); the world's are an argument, so one executable serves
-    every mode."""
+def compiled(agent, worlds, max_steps: int) -> tuple[Any, float]:
+    """(the batch function (keys (B, 2), agent params, worlds) -> outcomes, compiled for this agent kind and
+    these signatures; the seconds its tracing and compiling took here: 0 when this process had it already)."""
     import jax
 
-    agent = _AGENTS.get((spec, world)) or _AGENTS.setdefault((spec, world), spec.build(world))
-    key = (spec, world, _signature(env), int(env.max_steps), batch_size)
+    batch_size = worlds_lib.size(worlds)
+    # the agent's code, not its name: the reactive and rule-based drivers share one program
+    key = (agent.init, agent.act, _signature(agent.params), _signature(worlds), max_steps, batch_size)
     if key in _COMPILED:
-        return agent, _COMPILED[key], 0.0
-    fn = jax.jit(lambda keys, world: _batch_outcomes(agent.init, agent.act, agent.name, int(env.max_steps),
-                                                     keys, agent.params, world))  # fmt: skip
+        return _COMPILED[key], 0.0
+    fn = jax.jit(lambda keys, params, worlds: _batch_outcomes(agent, max_steps, keys, params, worlds))
     t0 = time.perf_counter()
-    _COMPILED[key] = fn.lower(_keys([0] * batch_size), env).compile()
-    return agent, _COMPILED[key], time.perf_counter() - t0
+    _COMPILED[key] = fn.lower(_keys([0] * batch_size), agent.params, worlds).compile()
+    return _COMPILED[key], time.perf_counter() - t0
+
+
+def outcomes(agent, seeds: Sequence[int], worlds, max_steps: int) -> dict:
+    """Outcomes of the episodes ``seeds`` (B,), episode i in world i of ``worlds`` (a batch of B,
+    ``world.worlds``), each cut at ``max_steps``: {"outcomes": {metric: (B,) array}, "wall_s", "compile_s",
+    "xla": {"n", "s", "cache_hits"}}. ``compile_s``: this call's tracing and compiling of the batch function;
+    ``xla``: every XLA compilation this call made (``compiles``)."""
+    import jax
+
+    if len(seeds) != worlds_lib.size(worlds):
+        raise ValueError(f"one world per episode: {len(seeds)} seeds, {worlds_lib.size(worlds)} worlds")
+    before = compiles.snapshot()
+    keys = _keys(seeds)
+    fn, compile_s = compiled(agent, worlds, max_steps)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(keys, agent.params, worlds))
+    return {"outcomes": {k: np.asarray(v) for k, v in out.items()}, "wall_s": time.perf_counter() - t0,
+            "compile_s": compile_s, "xla": compiles.since(before)}  # fmt: skip
 
 
 def run_batch(task: BatchTask) -> dict:
-    """Outcomes of a batch: {"outcomes": {metric: (n,) array}, "wall_s", "compile_s", "mean_plan_ms"}.
-    ``mean_plan_ms`` = wall time of the batch / the steps its episodes ran (padding included): one agent
-    step of one episode (world step and metrics included)."""
-    import jax
-
+    """Outcomes of a batch: ``outcomes``' record, its arrays cut to the task's episodes, and ``mean_plan_ms``
+    = wall time of the batch / the steps its episodes ran (padding included): one agent step of one episode
+    (world step and metrics included)."""
     env = make_params(task.mode, **dict(task.world))
-    agent, compiled, compile_s = _compiled(task.agent, task.world, task.batch_size, env)
+    spec = task.agent
+    agent = _AGENTS.get(spec) or _AGENTS.setdefault(spec, spec.build())
     n = len(task.seeds)
     seeds = list(task.seeds) + [task.seeds[-1]] * (task.batch_size - n)  # padding: discarded below
-    keys = _keys(seeds)
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(compiled(keys, env))
-    wall_s = time.perf_counter() - t0
-    return {
-        "outcomes": {k: np.asarray(v)[:n] for k, v in out.items()},
-        "wall_s": wall_s,
-        "compile_s": compile_s,
-        "mean_plan_ms": wall_s * 1e3 / max(int(np.sum(out["n_steps"])), 1),
-    }
+    res = outcomes(agent, seeds, worlds_lib.repeat(env, task.batch_size), int(env.max_steps))
+    steps = int(np.sum(res["outcomes"]["n_steps"]))
+    res["outcomes"] = {k: v[:n] for k, v in res["outcomes"].items()}
+    res["mean_plan_ms"] = res["wall_s"] * 1e3 / max(steps, 1)
+    return res
 
 
 def batch_rows(task: BatchTask, result: Mapping, label: str) -> list[dict]:

@@ -53,20 +53,22 @@ def time_agent_step(m: int, n: int, *, repeats: int = 50, seed: int = 0, **agent
 
     env = make_params("random")
     agent = active_inference.make(env, n_policies=m, n_particles=n, **agent_overrides)
-    # parameters are compile-time constants, as for a deployed agent (and in the evaluation harness):
-    # passing every leaf as a traced argument blocks constant folding and makes each step slower
-    act = jax.jit(lambda k, s, o: agent.act(k, s, o, agent.params))
+    # the parameters are arguments, as in the evaluation harness (one program for every parameter value):
+    # against compile-time constants that costs about 10 % at M = N = 100 and 5 % at M = 400, N = 500, the
+    # world's geometry most of it (docs/model.md, "Parameters as data")
+    act = jax.jit(agent.act)
+    params = jax.device_put(agent.params)
     key = jax.random.PRNGKey(seed)
     obs, _ = scenario.reset(key, env)
-    state = agent.init(key, agent.params)
+    state = agent.init(key, params)
     t0 = time.perf_counter()
-    jax.block_until_ready(act(key, state, obs))
+    jax.block_until_ready(act(key, state, obs, params))
     compile_s = time.perf_counter() - t0
     times = []
     for i in range(repeats):
         k = jax.random.fold_in(key, i)
         t0 = time.perf_counter()
-        _, state, _ = jax.block_until_ready(act(k, state, obs))
+        _, state, _ = jax.block_until_ready(act(k, state, obs, params))
         times.append((time.perf_counter() - t0) * 1e3)
     t = np.asarray(times)
     paper = paper_ms(m, n)

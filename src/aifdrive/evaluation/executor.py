@@ -76,14 +76,21 @@ def exit_with_parent(parent_pid: int, poll_s: float = 0.2) -> threading.Thread:
     return t
 
 
+CACHE_MAX_BYTES = 4 * 2**30  # least recently used entries go beyond this
+
+
 def enable_compilation_cache(cache_dir: str | None = None) -> None:
-    """Turn on the persistent cache unless the caller configured one ("" disables it)."""
+    """Turn on the persistent cache unless the caller configured one ("" disables it). Call it before the
+    first compilation of the process. A size limit turns on JAX's file lock around every read and write of the
+    cache (without one, a worker can read an entry that another is half-way through writing), so workers and
+    processes share one folder safely."""
     import jax
 
     cache_dir = default_cache_dir() if cache_dir is None else cache_dir
     if not cache_dir or jax.config.jax_compilation_cache_dir:
         return
     jax.config.update("jax_compilation_cache_dir", cache_dir)
+    jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)  # only what is worth keeping
 
 

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from aifdrive.agents.base import Agent
+from aifdrive.agents.base import Agent, with_world
 from aifdrive.world import scenario
 from aifdrive.world.params import EnvParams
 
@@ -44,12 +44,13 @@ def episode(key, agent: Agent, env: EnvParams, *, keep_info: bool = True, max_st
     """Run one episode as a scan. Pure: jit it with ``agent`` and ``env`` closed over or as arguments."""
     n = int(max_steps if max_steps is not None else env.max_steps)
     obs0, s0, k_init, k_loop = start(key, env)
-    a0 = agent.init(k_init, agent.params)
+    params = with_world(agent.params, env)  # what the driver sees of this world, at its start
+    a0 = agent.init(k_init, params)
 
     def body(carry, k):
         obs, s, a_state, done = carry
         k_act, k_step = jax.random.split(k)
-        action, a_state2, info = agent.act(k_act, a_state, obs, agent.params)
+        action, a_state2, info = agent.act(k_act, a_state, obs, params)
         obs2, s2, _, term, trunc, _ = scenario.step(k_step, s, action, env)
         # state s2 belongs to the episode iff it had not ended before this step (the final state does)
         out = (s, obs, action, ~done, info if keep_info else {})
@@ -109,6 +110,7 @@ def outcome(key, agent: Agent, env: EnvParams, *, max_steps: int | None = None) 
     n = int(max_steps if max_steps is not None else env.max_steps)
     obs0, s0, k_init, k_loop = start(key, env)
     keys = jax.random.split(k_loop, n)
+    params = with_world(agent.params, env)
 
     line_y_m = scenario.lane_line_y_m(env)
 
@@ -119,13 +121,13 @@ def outcome(key, agent: Agent, env: EnvParams, *, max_steps: int | None = None) 
     def body(carry):
         obs, s, a_state, _, t, (min_d, min_ttc, min_c, max_y), n_beyond = carry
         k_act, k_step = jax.random.split(keys[t])
-        action, a_state, _ = agent.act(k_act, a_state, obs, agent.params)
+        action, a_state, _ = agent.act(k_act, a_state, obs, params)
         obs, s, _, term, trunc, _ = scenario.step(k_step, s, action, env)
         d, ttc, c, y = running(s)
         best = (jnp.minimum(min_d, d), jnp.minimum(min_ttc, ttc), jnp.minimum(min_c, c), jnp.maximum(max_y, y))
         return obs, s, a_state, term | trunc, t + 1, best, n_beyond + (y > line_y_m)
 
-    init = (obs0, s0, agent.init(k_init, agent.params), jnp.array(False), jnp.array(0, jnp.int32),
+    init = (obs0, s0, agent.init(k_init, params), jnp.array(False), jnp.array(0, jnp.int32),
             running(s0), jnp.array(0, jnp.int32))  # fmt: skip
     _, s, _, _, t, (min_d, min_ttc, min_c, max_y), n_beyond = jax.lax.while_loop(lambda c: ~c[3] & (c[4] < n), body, init)
     return {  # reached_goal already excludes a collision (scenario.step)

@@ -41,8 +41,9 @@ def params_record(agent) -> tuple[dict | None, str]:
 
 
 def identity(cfg: EvalConfig, agent) -> dict:
-    """What decides the results; a folder holds one run of exactly this. ``world``: the agent's model of
-    the world, which every mode's world equals but for the mode; ``world_overrides`` only when given."""
+    """What decides the results; a folder holds one run of exactly this. ``world``: every mode's world but for
+    the mode; ``world_overrides`` only when given; ``agent_params``: the agent before an episode shows it a
+    world."""
     params, digest = params_record(agent)
     spec = cfg.agent
     out = {
@@ -128,8 +129,8 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1; got {batch_size}")
     out_dir = Path(out_dir)
-    agent = cfg.agent.build(cfg.world)  # bad overrides fail here, before anything is written
-    ident = identity(cfg, agent)
+    cfg.agent.build(cfg.world)  # bad overrides, or a world the agent cannot drive, fail here, before anything is written
+    ident = identity(cfg, cfg.agent.build())  # the agent the batches run
     paper, paper_src = report.paper_reference(cfg.agent.name, ident.get("agent_params"))
     label = label or cfg.agent.name
     t_start = time.perf_counter()
@@ -148,7 +149,9 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
                 "workers": _n_workers(executor, workers, len(tasks)), "created": prev.get("created", now()),
                 "wall_s": prev.get("wall_s", 0.0), "episodes_run": prev.get("episodes_run", 0),
                 "batch_compute_s": prev.get("batch_compute_s", 0.0), "batch_episode_slots": prev.get("batch_episode_slots", 0),
-                "compile_s": prev.get("compile_s", []), "git_revisions": sorted({*prev.get("git_revisions", []), str(aio.git_revision())}),
+                "compile_s": prev.get("compile_s", []),
+                "xla": {k: prev.get("xla", {}).get(k, 0) for k in ("n_compiles", "compile_s", "cache_hits")},
+                "git_revisions": sorted({*prev.get("git_revisions", []), str(aio.git_revision())}),
                 **({"reused_from": prev["reused_from"]} if "reused_from" in prev else {}),
             },
             "status": "running",
@@ -198,11 +201,17 @@ def _so_far(manifest: dict, prev: Mapping, wall_s: float, n_run: int) -> dict:
 
 
 def _account(e: dict, task: BatchTask, res: Mapping) -> None:
-    """Add a finished batch's compute, padded slots and compile time to the manifest's execution record."""
+    """Add a finished batch's compute, padded slots and compile time to the manifest's execution record:
+    ``compile_s`` one entry per compilation of the batch function (tracing included), ``xla`` every XLA
+    compilation the workers made for it and how many the persistent cache served."""
     e["batch_compute_s"] = round(e["batch_compute_s"] + res["wall_s"], 3)
     e["batch_episode_slots"] += task.batch_size
     if res["compile_s"] > 0:
         e["compile_s"].append(round(res["compile_s"], 2))
+    x = res.get("xla", {})  # every XLA compilation of the batch, the persistent cache's loads included
+    e["xla"] = {"n_compiles": e["xla"]["n_compiles"] + x.get("n", 0),
+                "compile_s": round(e["xla"]["compile_s"] + x.get("s", 0.0), 3),
+                "cache_hits": e["xla"]["cache_hits"] + x.get("cache_hits", 0)}  # fmt: skip
 
 
 def _n_workers(executor, workers: int | None, n_tasks: int) -> int:

@@ -18,9 +18,10 @@ import numpy as np
 
 from aifdrive import io as aio
 from aifdrive.agents import registry
-from aifdrive.agents.base import Agent
+from aifdrive.agents.base import Agent, with_world
 from aifdrive.config import UnknownParameter
-from aifdrive.evaluation import rollout, trace
+from aifdrive.evaluation import compiles, rollout, trace
+from aifdrive.evaluation.executor import enable_compilation_cache
 from aifdrive.world import scenario
 from aifdrive.world.params import MODE_NAMES, EnvParams
 
@@ -33,7 +34,8 @@ class EpisodeRecord:
 
     episode: rollout.Episode
     plan_ms: np.ndarray
-    compile_s: float
+    compile_s: float  # the agent step's tracing and compiling (or loading from the persistent cache)
+    xla: dict | None = None  # every XLA compilation of the episode (``compiles.since``)
 
 
 def make_agent(name: str, env: EnvParams, options: Sequence[tuple[str, str, Any]] = (),
@@ -56,19 +58,24 @@ def make_agent(name: str, env: EnvParams, options: Sequence[tuple[str, str, Any]
 
 
 def run_episode(agent: Agent, env: EnvParams, seed: int) -> EpisodeRecord:
-    """Run one episode, keys derived from ``seed`` as in ``rollout.episode`` (same outcome as the scan)."""
+    """Run one episode, keys derived from ``seed`` as in ``rollout.episode`` (same outcome as the scan). The
+    agent's parameters are arguments of its compiled step, as in a batch, so a second run of any parameters
+    loads that step from the persistent cache (``executor.enable_compilation_cache``) instead of compiling."""
+    enable_compilation_cache()
+    before = compiles.snapshot()
+    params = jax.device_put(with_world(agent.params, env))
     obs, s, k_init, k_loop = jax.jit(rollout.start)(jax.random.PRNGKey(seed), env)
     act = jax.jit(agent.act)
     step = jax.jit(scenario.step)
-    a_state = agent.init(k_init, agent.params)
+    a_state = agent.init(k_init, params)
     states, observations, actions, infos, plan_ms = [s], [obs], [], [], []
     t0 = time.perf_counter()
-    jax.block_until_ready(act(k_loop, a_state, obs, agent.params))  # compile once, outside the timings
+    jax.block_until_ready(act(k_loop, a_state, obs, params))  # compile once, outside the timings
     compile_s = time.perf_counter() - t0
     for k in jax.random.split(k_loop, int(env.max_steps)):
         k_act, k_step = jax.random.split(k)
         t0 = time.perf_counter()
-        action, a_state, info = jax.block_until_ready(act(k_act, a_state, obs, agent.params))
+        action, a_state, info = jax.block_until_ready(act(k_act, a_state, obs, params))
         plan_ms.append((time.perf_counter() - t0) * 1e3)
         obs, s, _, term, trunc, _ = step(k_step, s, action, env)
         states.append(s)
@@ -85,7 +92,8 @@ def run_episode(agent: Agent, env: EnvParams, seed: int) -> EpisodeRecord:
         alive=np.ones(len(states), bool),
         info=stack(infos + infos[-1:]),
     )
-    return EpisodeRecord(episode=episode, plan_ms=np.asarray(plan_ms + [0.0]), compile_s=compile_s)
+    return EpisodeRecord(episode=episode, plan_ms=np.asarray(plan_ms + [0.0]), compile_s=compile_s,
+                         xla=compiles.since(before))
 
 
 def episode_summary(rec: EpisodeRecord, env: EnvParams) -> dict:
@@ -106,6 +114,7 @@ def episode_summary(rec: EpisodeRecord, env: EnvParams) -> dict:
         "oncoming_lane_s": m["oncoming_lane_s"],
         "mean_plan_ms": float(np.mean(rec.plan_ms[:-1])),
         "compile_s": rec.compile_s,
+        **({"xla_compiles": rec.xla} if rec.xla is not None else {}),
         "ped_mode": MODE_NAMES[ped],
         "n_steps": m["n_steps"],
     }

@@ -7,9 +7,9 @@ of the three; ``aifdrive run --mode m --seed <it>`` replays it) and the key ``PR
 in, the worker, or the order. Every agent and every ablation configuration meets the same pedestrians
 (common random numbers), which sharpens comparisons between rows.
 
-The agent sees the world parameters of mode ``random`` (``agent_world``): its model never knows the mode.
-World overrides (``EvalConfig.world``, the command line's ``-p NAME=VALUE``) change every mode's world and
-the agent's model of it alike.
+The agent's model never knows the mode. World overrides (``EvalConfig.world``, the command line's
+``-p NAME=VALUE``) change every mode's world; the agent sees what a driver sees of it (road, truck, its own car:
+``world.params.GEOMETRY_FIELDS``) when each episode starts, and nothing else of it.
 """
 
 from __future__ import annotations
@@ -75,7 +75,9 @@ class AgentSpec:
         return cls(name, tuple(sorted((overrides or {}).items())), factory)
 
     def build(self, world: Sequence[tuple[str, Any]] = ()):
-        """The agent, with ``agent_world(world)`` as its model."""
+        """The agent, with ``agent_world(world)`` as its model: building it for the world overrides checks that
+        the agent can drive that world (ValueError naming the parameter). The batches run the agent built for
+        no override; each episode shows it its world's geometry (``agents.base.with_world``)."""
         if self.factory is None:
             from aifdrive.agents import registry
 

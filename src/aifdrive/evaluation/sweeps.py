@@ -104,11 +104,14 @@ def run_points(out_dir: Path, top: Mapping, cfgs: Mapping[str, EvalConfig], writ
     (each keyed by point label) for the sweep's tables. Returns (what ``write`` returns, runs, wall s)."""
     with store.own(out_dir):
         stored = store.check_identity(out_dir, top)
-        store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()})
+        manifest = {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()}
+        store.write_manifest(out_dir, manifest)
         t0 = time.perf_counter()
         runs = run_all(cfgs, out_dir, batch_size, None, workers, backend, address, progress)
         doc = write({k: r.rows for k, r in runs.items()}, {k: r.complete for k, r in runs.items()})
-        return doc, runs, time.perf_counter() - t0
+        wall_s = time.perf_counter() - t0
+        store.write_manifest(out_dir, {**manifest, "totals": execution_record(runs, wall_s)})
+        return doc, runs, wall_s
 
 
 def _ablation_evals(episodes_per_mode, seed, modes, extra, world, factory) -> dict[str, EvalConfig]:
@@ -190,6 +193,8 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
                                       workers=ex.workers, frontier_md=frontier_md)  # fmt: skip
         aio.atomic_write_text(out_dir / "REPRODUCTION.md", text)
         report.write_baseline_tables(out_dir, baseline)
+        manifest = {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()}
+        store.write_manifest(out_dir, {**manifest, "totals": execution_record(runs, wall)})
         return out_dir / "REPRODUCTION.md"
 
 
@@ -197,8 +202,9 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
 
 
 def throughput(runs: Mapping[str, RunResult]) -> dict:
-    """Totals over the runs' manifests (every invocation that contributed): wall seconds, episodes,
-    compile seconds, and the batch compute per padded episode slot."""
+    """Totals over the runs' manifests (every invocation that contributed): wall seconds, episodes, the
+    batch function's compilations and their seconds, every XLA compilation, and the batch compute per padded
+    episode slot."""
     ex = [r.manifest["execution"] for r in runs.values()]
     slots = sum(e["batch_episode_slots"] for e in ex)
     return {
@@ -206,8 +212,18 @@ def throughput(runs: Mapping[str, RunResult]) -> dict:
         "episodes": sum(e["episodes_run"] for e in ex),
         "compile_s": sum(sum(e["compile_s"]) for e in ex),
         "n_compiles": sum(len(e["compile_s"]) for e in ex),
+        # every XLA compilation, small ones and the persistent cache's loads included (absent in older manifests)
+        "xla_compiles": sum(e.get("xla", {}).get("n_compiles", 0) for e in ex),
+        "xla_compile_s": round(sum(e.get("xla", {}).get("compile_s", 0.0) for e in ex), 3),
+        "xla_cache_hits": sum(e.get("xla", {}).get("cache_hits", 0) for e in ex),
         "compute_s_per_episode": (sum(e["batch_compute_s"] for e in ex) / slots) if slots else math.nan,
     }
+
+
+def execution_record(runs: Mapping[str, RunResult], wall_s: float) -> dict:
+    """A sweep's account for its top manifest: its points, this call's wall time, and ``throughput``'s totals
+    (compilations of the batch function and of XLA in all) over every point."""
+    return {"points": len(runs), "wall_s_this_call": round(wall_s, 3), **throughput(runs)}
 
 
 def estimate_full_s(runs: Mapping[str, RunResult], episodes_per_mode: int, workers: int) -> float:

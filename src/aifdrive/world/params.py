@@ -167,3 +167,15 @@ def validate(p: EnvParams) -> None:
 def make_params(mode: str | int = "random", **overrides) -> EnvParams:
     """``EnvParams`` with the paper's defaults, a mode by name, and any field overridden by name."""
     return EnvParams().replace(mode=mode_id(mode), **overrides)
+
+
+# What a driver sees of the world when an episode starts: the road, the truck and its own car. An agent's model
+# takes these from the episode's world (``agents.base.with_world``), so one compiled agent serves every world of
+# a batch; the pedestrian's behaviour and the sensor's faults stay the world's secret.
+GEOMETRY_FIELDS = (
+    "dt_s", "ego_length_m", "ego_width_m", "ego_accel_lon_min_mps2", "ego_accel_lon_max_mps2",
+    "ego_accel_lat_max_mps2", "ego_speed_max_mps", "ego_lat_speed_max_mps", "ego_heading_max_rad", "ego_point_mass",
+    "eye_offset_x_m", "eye_offset_y_m", "road_right_edge_y_m", "road_left_edge_y_m", "lane_width_m", "goal_x_m",
+    "occ_cx_m", "occ_cy_m", "occ_length_m", "occ_width_m", "collision_dist_m",
+)  # fmt: skip
+
