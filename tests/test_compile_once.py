@@ -89,3 +89,13 @@ def test_the_persistent_cache_is_shared_by_concurrent_writers_and_a_later_proces
     later = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert later.returncode == 0, later.stderr
     assert int(later.stdout.split()[-1]) >= 1  # loaded, not compiled
+
+
+def test_entries_of_a_cache_without_a_size_limit_get_an_access_time(tmp_path):
+    from aifdrive.evaluation.executor import stamp_unlocked_entries
+
+    (tmp_path / "jit_f-abc-cache").write_bytes(b"x")
+    (tmp_path / "jit_g-def-cache").write_bytes(b"y")
+    (tmp_path / "jit_g-def-atime").write_bytes((5).to_bytes(8, "little"))
+    assert stamp_unlocked_entries(str(tmp_path)) == 1
+    assert (tmp_path / "jit_f-abc-atime").exists() and (tmp_path / "jit_g-def-atime").read_bytes() == (5).to_bytes(8, "little")

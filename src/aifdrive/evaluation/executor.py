@@ -89,9 +89,23 @@ def enable_compilation_cache(cache_dir: str | None = None) -> None:
     cache_dir = default_cache_dir() if cache_dir is None else cache_dir
     if not cache_dir or jax.config.jax_compilation_cache_dir:
         return
+    stamp_unlocked_entries(cache_dir)
     jax.config.update("jax_compilation_cache_dir", cache_dir)
     jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)  # only what is worth keeping
+
+
+def stamp_unlocked_entries(cache_dir: str) -> int:
+    """Give each entry that a cache without a size limit wrote (``<key>-cache`` without ``<key>-atime``) an
+    access time, which JAX's size-limited cache reads for every entry when it evicts (a missing one makes each
+    write fail). Returns how many it stamped."""
+    n = 0
+    for entry in Path(cache_dir).glob("*-cache"):
+        atime = entry.with_name(entry.name[: -len("-cache")] + "-atime")
+        if not atime.exists():
+            atime.write_bytes(time.time_ns().to_bytes(8, "little"))
+            n += 1
+    return n
 
 
 class Executor(Protocol):
