@@ -215,7 +215,8 @@ def test_sweep_files_hold_the_tables_and_the_orderings(tmp_path):
     assert (tmp_path / "ablation.tex").read_text().count(r"\begin{table*}") == 6
     assert report.write_baseline_tables(tmp_path, baseline).count("| Ours |") == 6
     run = SimpleNamespace(rows=[{}] * 5, manifest={"status": "complete", "execution": {"wall_s": 2.0, "episodes_per_s": 2.5}})
-    totals = {"wall_s": 2.0, "episodes": 5, "compile_s": 1.0, "n_compiles": 1, "compute_s_per_episode": 0.1}
+    totals = {"wall_s": 2.0, "episodes": 5, "compile_s": 1.0, "n_compiles": 1, "xla_compiles": 3,
+              "xla_cache_hits": 0, "compute_s_per_episode": 0.1}
     text = report.reproduction_md(baseline, ablation, configs, {"ablation/x": run}, wall_s=2.0, totals=totals,
                                   estimate_s=3600.0, episodes_per_mode=1, extra={}, workers=1)  # fmt: skip
     assert text.count("| yes |") == 3 and "| ablation/x | complete | 5 | 2 | 2.500 |" in text

@@ -53,9 +53,8 @@ def time_agent_step(m: int, n: int, *, repeats: int = 50, seed: int = 0, **agent
 
     env = make_params("random")
     agent = active_inference.make(env, n_policies=m, n_particles=n, **agent_overrides)
-    # the parameters are arguments, as in the evaluation harness (one program for every parameter value):
-    # against compile-time constants that costs about 10 % at M = N = 100 and 5 % at M = 400, N = 500, the
-    # world's geometry most of it (docs/model.md, "Parameters as data")
+    # the parameters are arguments, as in the evaluation harness (one program for every parameter value); what
+    # that costs against compile-time constants, and where: docs/model.md, "Batches and compilation"
     act = jax.jit(agent.act)
     params = jax.device_put(agent.params)
     key = jax.random.PRNGKey(seed)

@@ -273,7 +273,7 @@ def reproduction_md(baseline: Mapping[str, Mapping], ablation: Mapping[str, Mapp
         f"- wall time of this call: {wall_s:.0f} s; over all calls that produced these runs: {t['wall_s']:.0f} s for "
         f"{t['episodes']} episodes ({t['episodes'] / t['wall_s']:.3f} episodes/s)" if t["wall_s"] else f"- wall time {wall_s:.0f} s",
         f"- batch compute {t['compute_s_per_episode']:.2f} s per episode slot; {t['n_compiles']} compilations of the batch function, {t['compile_s']:.0f} s "
-        f"({t.get('xla_compiles', 0)} XLA compilations in all, {t.get('xla_cache_hits', 0)} of them from the persistent cache)",
+        f"({t['xla_compiles']} XLA compilations in all, {t['xla_cache_hits']} of them from the persistent cache)",
         f"- estimated wall time at 120 episodes per mode with {workers} worker(s) like these: {estimate_s / 3600:.1f} h",
         f"- git revision {aio.git_revision()}",
         "",

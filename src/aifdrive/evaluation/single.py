@@ -35,7 +35,7 @@ class EpisodeRecord:
     episode: rollout.Episode
     plan_ms: np.ndarray
     compile_s: float  # the agent step's tracing and compiling (or loading from the persistent cache)
-    xla: dict | None = None  # every XLA compilation of the episode (``compiles.since``)
+    xla: dict  # every XLA compilation of the episode (``compiles.since``)
 
 
 def make_agent(name: str, env: EnvParams, options: Sequence[tuple[str, str, Any]] = (),
@@ -114,7 +114,7 @@ def episode_summary(rec: EpisodeRecord, env: EnvParams) -> dict:
         "oncoming_lane_s": m["oncoming_lane_s"],
         "mean_plan_ms": float(np.mean(rec.plan_ms[:-1])),
         "compile_s": rec.compile_s,
-        **({"xla_compiles": rec.xla} if rec.xla is not None else {}),
+        "xla_compiles": rec.xla,
         "ped_mode": MODE_NAMES[ped],
         "n_steps": m["n_steps"],
     }
