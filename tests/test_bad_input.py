@@ -45,7 +45,7 @@ AGENT = [
     (["--set", "n_elites=200"], "n_elites"),  # combination: more elites than candidates (M = 100)
     (["--set", "policies=5", "--set", "n_elites=10"], "n_elites"),
     (["--set", "cross_speed_lo_mps=9"], "cross_speed_lo_mps"),  # above cross_speed_hi_mps
-    (["--set", "p_false_alarm=0.995"], "p_false_alarm"),  # above p_detect
+    (["--set", "p_detect_hidden=0.95"], "p_detect_hidden"),  # above p_detect
     (["--set", "n_particles=1"], "birth_fraction"),  # no particle left for the prior
 ]
 BATCHING = [

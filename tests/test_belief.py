@@ -15,6 +15,8 @@ from aifdrive.world.params import MODES, make_params
 
 ENV = make_params("none")
 BP = bl.BeliefParams()  # the defaults, N = 100
+# a perfect sensor (p_D = 1 in view, no clutter): the empty road's B_t has a closed form (``_exact_presence``)
+BP_EXACT = BP.replace(p_detect=1.0, clutter_rate_per_step=0.0)
 BP_OFF = BP.replace(use_conditional_reset=False)
 N_SEEDS = 8
 T_STEPS = 70
@@ -117,7 +119,7 @@ def _exact_presence(ego_xy_m, bp, n_samples=20_000):
 @pytest.fixture(scope="session")
 def slowing_empty(run_episodes):
     acts = _slowing()
-    return run_episodes(0, ENV, BP, acts), run_episodes(0, ENV, BP_OFF, acts)
+    return run_episodes(0, ENV, BP_EXACT, acts), run_episodes(0, ENV, BP_EXACT.replace(use_conditional_reset=False), acts)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -263,9 +265,10 @@ def test_prior_falls_back_to_a_hidden_point_when_nothing_is_hidden():
 
 
 @pytest.mark.parametrize("changes,field", [
-    (dict(b0=1.5), "b0"), (dict(p_detect=1.0), "p_detect"), (dict(n_particles=0), "n_particles"),
+    (dict(b0=1.5), "b0"), (dict(p_detect=1.5), "p_detect"), (dict(n_particles=0), "n_particles"),
     (dict(cross_speed_lo_mps=9.0), "cross_speed_lo_mps"), (dict(meas_std_m=0.0), "meas_std_m"),
-    (dict(p_false_alarm=0.995), "p_false_alarm"), (dict(use_conditional_reset="yes"), "use_conditional_reset"),
+    (dict(p_detect_hidden=0.95), "p_detect_hidden"),
+    (dict(clutter_rate_per_step=-1.0), "clutter_rate_per_step"), (dict(use_conditional_reset="yes"), "use_conditional_reset"),
     (dict(n_particles=1), "birth_fraction"), (dict(hazard_per_s=-1.0), "hazard_per_s"),
 ])  # fmt: skip
 def test_bad_belief_parameters_are_refused_by_name(changes, field):
@@ -307,9 +310,9 @@ def test_conditional_reset_returns_unresolved_particles_to_their_anchor():
     np.testing.assert_array_equal(np.asarray(out.cov[0]), np.asarray(bl.anchor_cov(BP2)))
     np.testing.assert_array_equal(np.asarray(out.crossing), [False, True])
     np.testing.assert_array_equal(np.asarray(out.mean[1]), np.asarray(b.mean[1]))
-    # the resolved particle was predicted visible and not seen: it loses (1 - p_detect) / (1 - p_false_alarm)
+    # the resolved particle was predicted visible and not seen: it loses (1 - p_detect) / (1 - p_detect_hidden)
     ratio = float(jnp.exp(out.log_w[1] - out.log_w[0]))
-    np.testing.assert_allclose(ratio, (1 - BP.p_detect) / (1 - BP.p_false_alarm), rtol=1e-4)
+    np.testing.assert_allclose(ratio, (1 - BP.p_detect) / (1 - BP.p_detect_hidden), rtol=1e-4)
     # switched off, nothing is reset
     off, u = bl.conditional_reset(b, jnp.array(False), o_r, BP2_OFF)
     assert not bool(u.any())
@@ -327,8 +330,8 @@ def test_p_exist_table():
     b = jax.tree.map(lambda x, y: jnp.concatenate([x, y]), b, b._replace(z=jnp.zeros(2)))
     o_p_pred, _ = bl.predicted_observation(b, jnp.array(EGO_FAR), ENV)
     np.testing.assert_array_equal(np.asarray(o_p_pred), [True, False, False, False])
-    np.testing.assert_allclose(np.asarray(bl.p_exist_detect(o_p_pred, BP)),
-                               [BP.p_detect, BP.p_false_alarm, BP.p_false_alarm, BP.p_false_alarm], rtol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(np.asarray(bl.detection_probability(o_p_pred, BP)),
+                               [BP.p_detect, BP.p_detect_hidden, BP.p_detect_hidden, BP.p_detect_hidden], rtol=1e-6)  # fmt: skip
 
 
 def test_hidden_and_absent_are_equally_likely_when_nothing_is_seen():
@@ -356,7 +359,7 @@ def test_anchor_in_view_but_pedestrian_hidden_is_not_penalised():
 
 def test_reset_keeps_presence_at_the_exact_posterior_and_without_it_belief_decays(slowing_empty):
     on, off = slowing_empty
-    exact, hidden = _exact_presence(on["obs"][0, :, :2], BP)
+    exact, hidden = _exact_presence(on["obs"][0, :, :2], BP_EXACT)
     unresolved = hidden >= 0.9  # at least 90% of the prior's hiding places not yet seen
     assert unresolved.sum() >= 45  # 4.5 s of unresolved approach
     B_on, B_off = on["B"][:, unresolved], off["B"][:, unresolved]
@@ -375,9 +378,9 @@ def test_reset_keeps_presence_at_the_exact_posterior_and_without_it_belief_decay
 
 
 def test_presence_falls_when_the_hiding_place_is_seen_empty(run_episodes):
-    out = run_episodes(1, ENV, BP, CONSTANT)
+    out = run_episodes(1, ENV, BP_EXACT, CONSTANT)
     ego_x = out["obs"][0, :, 0]
-    exact, hidden = _exact_presence(out["obs"][0, :, :2], BP)
+    exact, hidden = _exact_presence(out["obs"][0, :, :2], BP_EXACT)
     resolving = (hidden < 0.9) & (hidden > 0.0)
     assert resolving.sum() >= 5
     np.testing.assert_allclose(out["B"].mean(0)[resolving], exact[resolving], atol=0.06)
@@ -412,9 +415,9 @@ def test_weights_stay_normalised_finite_and_covariances_spd(run_episodes, slowin
         assert np.all(out["finite"])
         assert np.abs(out["lse"]).max() < 1e-4
         assert out["min_eig"].min() > 0 and out["asym"].max() < 1e-5
-        # the diagnostics: resampled at every detection and whenever the ESS fell below its threshold
+        # the diagnostics: resampled whenever births entered and whenever the ESS fell below its threshold
         seen = out["obs"][..., 6] > 0.5
-        assert np.all(out["resampled"][seen]) and np.all(out["resampled"][out["ess"] < BP.resample_ess_frac * BP.n_particles])
+        assert np.all(out["resampled"][out["birth_share"] > 0]) and np.all(out["resampled"][out["ess"] < BP.resample_ess_frac * BP.n_particles])
         assert out["ess"].min() >= 1.0 - 1e-3 and out["ess"].max() <= BP.n_particles * (1 + 1e-4)
         assert np.all(out["birth_share"][~seen] == 0.0)
 
@@ -424,14 +427,19 @@ def test_weights_stay_normalised_finite_and_covariances_spd(run_episodes, slowin
 
 
 def test_a_detection_far_from_every_particle_locks_on_without_nan():
-    for ped in ((30.0, 4.0), (1e4, -1e4)):  # beyond the prior; absurdly far
+    for ped in ((30.0, 4.0), (1e4, 1e4)):  # beyond the prior; absurdly far (both in view)
         b = _init(0)
         Bs = []
         for t, k in enumerate(_keys(1, 4)):
             meas = (ped[0], ped[1] + 0.3 * t)
             b, info = JIT["update_with_info"](k, b, _obs((0.0, 0.0), True, meas), ENV, BP)
-            # no particle explains the first detection, so births take most of the mass; then they do
-            assert float(info.birth_share) > 0.5 if t == 0 else float(info.birth_share) < 0.05, (t, info)
+            # no particle explains the first detection: it is weighed between a birth and clutter (births take
+            # birth_prob p_D / (birth_prob p_D + clutter_rate) of it); from the second on the born particles do
+            share = BP.birth_prob * BP.p_detect / (BP.birth_prob * BP.p_detect + BP.clutter_rate_per_step)
+            if t == 0:
+                np.testing.assert_allclose(float(info.birth_share), share, rtol=0.05)
+            else:
+                assert float(info.birth_share) < 0.05, (t, info)
             assert bool(jnp.all(jnp.isfinite(b.log_w))) and bool(jnp.all(jnp.isfinite(b.mean)))
             assert abs(float(jax.nn.logsumexp(b.log_w))) < 1e-4
             Bs.append(float(bl.presence_probability(b)))
@@ -471,8 +479,11 @@ def test_a_pedestrian_seen_standing_settles_after_settle_s_and_a_step_away_reset
     assert hazards[:10] == [1.0] * 10 and hazards[11:] == [pytest.approx(0.1)] * 4
     _, t_moved, p = bl.settle(still, t, obs_at(12.0, 0.0), env, bp)  # 1 m from where it stood
     assert float(t_moved) == 0.0 and float(p.hazard_per_s) == 1.0
-    _, t_hidden, _ = bl.settle(still, t, obs_at(0.0, 0.0, seen=0.0), env, bp)
-    assert float(t_hidden) == 0.0
+    # a step without a detection (a miss) and a detection from the truck's shadow (clutter) leave the count
+    _, t_missed, _ = bl.settle(still, t, obs_at(0.0, 0.0, seen=0.0), env, bp)
+    assert float(t_missed) == float(t)
+    _, t_shadow, _ = bl.settle(still, t, obs_at(float(env.occ_cx_m + 0.5 * env.occ_length_m + 0.5), float(env.occ_cy_m)), env, bp)
+    assert float(t_shadow) == float(t)
     off = bl.BeliefParams(settle_s=0.0)
     assert bl.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # settle_s = 0: the constant hazard
     assert bool(bl.settled(t, bp)) and not bool(bl.settled(t_moved, bp)) and not bool(bl.settled(t, off))

@@ -6,7 +6,8 @@ and corners, far away; velocities up to +-V_IN_MPS; random SPD covariances from 
 metres; degenerate weights) stepped through STEPS updates with random observations (detection or not,
 measurements near a particle, far from all, on the truck's edges, inside it; collision flags), ego poses
 (anywhere on the road, some inside the truck) and filter parameters (meas_std_m up to its bound 10 m,
-process noise up to 30 m/s^2, p_detect, outlier_prob, clutter, birth_prob from their ranges).
+process noise up to 30 m/s^2, p_detect up to 1, p_detect_hidden, clutter rate (0 included) and area, latency,
+birth_prob from their ranges).
 
 Invariants (the tolerances are float32's):
 - weights finite, normalised: every log w finite, |logsumexp(log w)| <= LSE_TOL;
@@ -81,16 +82,17 @@ def _points(d: Draws, n: int):
 
 def random_params(key):
     """BeliefParams with random noise and model probabilities, within their ranges (N fixed: static)."""
-    d = Draws(key, 10)
-    p_detect = d((), 0.5, 0.999)
+    d = Draws(key, 16)
+    p_detect = jnp.where(d() < 0.2, 1.0, d((), 0.5, 1.0))
     return BP.replace(
         meas_std_m=d.log((), 1e-2, 10.0),
         accel_noise_std_mps2=d.log((), 1e-3, 30.0),
         lon_accel_noise_std_mps2=d.log((), 1e-3, 30.0),
         p_detect=p_detect,
-        p_false_alarm=p_detect * d.log((), 1e-4, 0.5),
-        outlier_prob=d.log((), 1e-4, 0.5),
-        clutter_density_per_m2=d.log((), 1e-6, 1.0),
+        p_detect_hidden=jnp.where(d() < 0.5, 0.0, p_detect * d.log((), 1e-4, 1.0)),
+        clutter_rate_per_step=jnp.where(d() < 0.2, 0.0, d.log((), 1e-4, 5.0)),
+        clutter_area_m2=d.log((), 1.0, 1e5),
+        latency_s=jnp.where(d() < 0.5, 0.0, d((), 0.0, 0.5)),
         birth_prob=jnp.where(d() < 0.2, 0.0, d.log((), 1e-4, 0.5)),
     )
 

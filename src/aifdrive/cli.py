@@ -318,7 +318,9 @@ def robustness(
     episodes_per_mode: int = typer.Option(40, help="episodes of each mode per point"),
     seed: int = typer.Option(0, min=0, help="run seed (the same episodes at every point)"),
     agents: str = typer.Option(",".join(AGENTS), help="agents, comma-separated"),
-    faults: str = typer.Option("noise,miss,latency,phantom", help="sensor faults, comma-separated (3 levels each)"),
+    faults: str = typer.Option("noise,miss,latency,phantom,automotive",
+                               help="sensor faults, comma-separated (3 levels each; automotive: noise, miss and phantoms at once)"),
+    told: bool = typer.Option(True, help="also our agent told each fault (its sensor model set to it)"),
     modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
     *,
     batching: Batching,
@@ -331,7 +333,7 @@ def robustness(
 
     try:
         res = rob.robustness(out, agents=_comma_list(agents), faults=_comma_list(faults), episodes_per_mode=episodes_per_mode,
-                             seed=seed, modes=spec.parse_modes(modes), **batching._asdict())  # fmt: skip
+                             seed=seed, modes=spec.parse_modes(modes), told=told, **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     from aifdrive.viz import robustness as rob_fig

@@ -10,10 +10,13 @@ One filter step, ``update(key, belief, obs, env_params, bparams)``, is ``predict
 1. ``predict``: sample crossing onsets / stops (hazards), Kalman-predict every particle;
 2. ``predicted_observation`` o_p = z & f_v(ego, mean), occlusion resolved o_r = f_v(ego, mean) | f_v(ego, anchor);
 3. ``conditional_reset``: where o_p = 0 was observed and o_r = 0, kinematics go back to the anchor;
-4. ``log_likelihood`` P_exist(o_p | z, o_r') [P(x_p | s') P(o_c | s')]^o_p, with an outlier component, and
-   a "birth" hypothesis (``birth_log_evidence``) so that no detection can make every weight vanish;
+4. ``log_likelihood``: the Bernoulli filter's update for at most one detection (Ristic et al. 2013): a
+   z=1 particle weighs (1 - p_D(x)) + p_D(x) g(y | x) / kappa, a z=0 particle 1, with p_D(x) visibility-
+   informed (about 0 in the truck's shadow) and kappa the Poisson clutter intensity; B_t(z_p) = sum w z is
+   the Bernoulli existence probability. A "birth" hypothesis (``birth_log_evidence``) explains a detection
+   in view that no particle expected;
 5. ``kalman_update`` of the particles that explain the detection;
-6. ``normalise``; ``resample`` systematically (when the ESS is low, and at every detection, when births enter).
+6. ``normalise``; ``resample`` systematically (when the ESS is low, and whenever births enter).
 
 Everything is a pure function of explicit pytrees; PRNG keys are passed in. ``docs/model.md`` (section
 "Belief") gives the model, every default and the reason for it.
@@ -56,7 +59,7 @@ class BeliefParams:
                                  "settled_hazard_per_s (0: never; the paper's constant hazard)")  # fmt: skip
     settled_hazard_per_s: float = ranged(0.02, 0.0, 100.0, doc="onset hazard of a settled pedestrian")
     settle_radius_m: float = ranged(0.3, 0.0, 10.0, open_lo=True,
-                                    doc="detections within this of where it was first seen standing count as standing")  # fmt: skip
+                                    doc="detections within this (or 3 meas_std_m) of where it has stood count as standing")  # fmt: skip
     stop_hazard_per_s: float = ranged(0.2, 0.0, 100.0, doc="rate at which a crossing pedestrian stops")
     turn_hazard_per_s: float = ranged(0.2, 0.0, 100.0, doc="rate at which a crossing pedestrian turns back")
     cross_speed_lo_mps: float = ranged(1.0, 0.0, 20.0, doc="crossing speed of a hypothesis ~ U(lo, hi), drawn at onset")
@@ -68,14 +71,14 @@ class BeliefParams:
     lon_accel_noise_std_mps2: float = ranged(0.3, 0.0, 100.0, doc="longitudinal process noise (pedestrians walk across)")
     init_pos_std_m: float = ranged(0.5, 0.0, 10.0, open_lo=True, doc="position std at the anchor")
     init_vel_std_mps: float = ranged(0.5, 0.0, 20.0, open_lo=True, doc="velocity std at the anchor")
-    # -- observation model
-    meas_std_m: float = ranged(0.05, 0.0, 10.0, open_lo=True, doc="R = meas_std^2 I; > 0 even for a noiseless world")
-    p_detect: float = ranged(0.99, 0.0, 1.0, open_lo=True, doc="P(o_p=1 | z=1, predicted visible); < 1")
-    p_false_alarm: float = ranged(1e-3, 0.0, 1.0, open_lo=True, doc="P(o_p=1 | z=0, or z=1 predicted hidden); < p_detect")
-    clutter_density_per_m2: float = ranged(2.5e-3, 0.0, 1e3, open_lo=True,
-                                           doc="density of a detection no particle explains (1 / 400 m^2)")  # fmt: skip
-    outlier_prob: float = ranged(0.01, 0.0, 1.0, open_lo=True,
-                                 doc="P(a z=1 particle's detection is off its prediction): floors the likelihood")  # fmt: skip
+    # -- sensor model (SENSOR_FIELDS): the sensor the agent is told it has, not the world's (docs/model.md, Belief)
+    meas_std_m: float = ranged(0.1, 0.0, 10.0, open_lo=True, doc="position noise: R = meas_std^2 I")
+    p_detect: float = ranged(0.9, 0.0, 1.0, open_lo=True, doc="p_D of a pedestrian in view")
+    p_detect_hidden: float = ranged(0.0, 0.0, 1.0, doc="p_D of a pedestrian in the truck's shadow")
+    clutter_rate_per_step: float = ranged(0.05, 0.0, 100.0, doc="Poisson rate of false detections per step")
+    clutter_area_m2: float = ranged(400.0, 0.0, 1e8, open_lo=True,
+                                    doc="area the sensor reports in: clutter and births are uniform over it")  # fmt: skip
+    latency_s: float = ranged(0.0, 0.0, 10.0, doc="age of a detection: it measures x - latency * v")
     collision_obs_error: float = ranged(0.01, 0.0, 0.5, open_lo=True, doc="P(o_c differs from the predicted collision)")
     # -- birth: a detection where no particle expected one
     birth_prob: float = ranged(0.01, 0.0, 1.0, doc="per-step prior of a pedestrian appearing where no particle expected it")
@@ -94,11 +97,8 @@ class BeliefParams:
             if self.cross_speed_lo_mps > self.cross_speed_hi_mps:
                 raise ValueError(f"cross_speed_lo_mps ({self.cross_speed_lo_mps}) must not exceed "
                                  f"cross_speed_hi_mps ({self.cross_speed_hi_mps})")  # fmt: skip
-            for name in ("p_detect", "outlier_prob"):
-                if getattr(self, name) >= 1.0:
-                    raise ValueError(f"{name} must be in (0, 1); got {getattr(self, name)}")
-            if self.p_false_alarm >= self.p_detect:
-                raise ValueError(f"p_false_alarm ({self.p_false_alarm}) must be below p_detect ({self.p_detect})")
+            if self.p_detect_hidden > self.p_detect:
+                raise ValueError(f"p_detect_hidden ({self.p_detect_hidden}) must not exceed p_detect ({self.p_detect})")
             if self.n_birth >= self.n_particles:
                 raise ValueError(f"birth_fraction ({self.birth_fraction}) leaves no particle for the prior "
                                  f"with n_particles={self.n_particles}")  # fmt: skip
@@ -116,6 +116,11 @@ class BeliefParams:
 
 
 config.register(BeliefParams)
+
+# The agent's sensor model: what it is told of its detector (position noise, p_D in view and in the shadow,
+# Poisson clutter, latency). The world's faults (world.sensor) are the world's; an evaluation may tell the
+# agent of them by setting these.
+SENSOR_FIELDS = ("meas_std_m", "p_detect", "p_detect_hidden", "clutter_rate_per_step", "clutter_area_m2", "latency_s")
 
 
 class Belief(NamedTuple):
@@ -171,8 +176,10 @@ def mean_dynamics(mean, crossing, cross_speed_mps, bparams: BeliefParams, env_pa
 
 
 def observation_matrices(bparams: BeliefParams):
-    """H (2, 4) picks the position; R (2, 2) the agent's measurement noise."""
-    H = jnp.eye(2, 4, dtype=jnp.float32)
+    """H (2, 4): a detection ``latency_s`` old measures the position then, x - latency v (constant velocity
+    over the delay); R (2, 2) the agent's measurement noise."""
+    lag = jnp.asarray(bparams.latency_s, jnp.float32)
+    H = jnp.concatenate([jnp.eye(2, dtype=jnp.float32), -lag * jnp.eye(2, dtype=jnp.float32)], axis=1)
     return H, jnp.eye(2, dtype=jnp.float32) * bparams.meas_std_m**2
 
 
@@ -291,11 +298,24 @@ def conditional_reset(belief: Belief, o_p_obs, o_r, bparams: BeliefParams):
     ), u
 
 
-def p_exist_detect(o_p_pred, bparams: BeliefParams):
-    """P_exist(o_p=1 | z, o_r', o_p'), (N,): p_detect where the particle predicts its pedestrian in
-    view (o_p' = 1: z=1 and its position visible); p_false_alarm where it does not (z=0, or z=1 but
-    hidden: unresolved, or anchor resolved while the current position is hidden)."""
-    return jnp.where(o_p_pred, bparams.p_detect, bparams.p_false_alarm)
+def detection_probability(in_view, bparams: BeliefParams):
+    """p_D(x) (...,): ``p_detect`` where the pedestrian would be in view, ``p_detect_hidden`` in the truck's
+    shadow (visibility-informed, as Stone Soup's ``VisibilityInformedBernoulliParticleUpdater``)."""
+    return jnp.where(in_view, bparams.p_detect, bparams.p_detect_hidden)
+
+
+def log_clutter_intensity(bparams: BeliefParams):
+    """log kappa (scalar): Poisson rate of false detections per step times their density, uniform over
+    ``clutter_area_m2``; floored (no clutter: a detection is never clutter, but stays finite)."""
+    return _log(bparams.clutter_rate_per_step / bparams.clutter_area_m2)
+
+
+def _log(x):
+    """log with a floor at 1e-30: a probability of 0 (p_D in the shadow, no clutter) stays finite."""
+    return jnp.maximum(jnp.log(x), _LOG_FLOOR)
+
+
+_LOG_FLOOR = -69.0  # log(1e-30)
 
 
 def _collision_log_lik(pred_collision, o_c, bparams: BeliefParams):
@@ -349,21 +369,23 @@ class CorrectionInfo(NamedTuple):
 
 
 def log_likelihood(belief: Belief, o_p_pred, ll_kf, o: Obs, env_params: EnvParams, bparams: BeliefParams):
-    """log P(o_t | s'_n) (N,) and, per particle, P(a detection is its own pedestrian, not an outlier) (N,).
+    """The Bernoulli filter's likelihood for at most one detection (Ristic et al. 2013), log (N,), up to a
+    factor common to all particles; and, per particle, P(the detection is its own pedestrian, not clutter) (N,).
 
-    No detection: log P_exist(0 | ...) = log(1 - e). A detection: z=1 -> e [(1-eps) N(x; H mean, S) +
-    eps clutter]; z=0 -> e clutter; times P(o_c | s'). ``ll_kf`` (N,) is log N(x; H mean, S)."""
+    z=1: no detection 1 - p_D(x); a detection kappa (1 - p_D(x)) + p_D(x) N(x; H mean, S).
+    z=0: no detection 1; a detection kappa (it is clutter). A detection also weighs P(o_c | s').
+    Divided by kappa this is (1 - p_D) + p_D g / kappa: a detection is weighed between "mine" and
+    clutter, so no single detection can move the whole belief. ``o_p_pred`` (N,) = z & in view;
+    ``ll_kf`` (N,) is log N(x; H mean, S)."""
     is_z = belief.z > 0.5
-    e = p_exist_detect(o_p_pred, bparams)
-    ll_miss = jnp.log1p(-e)
-    log_clutter = jnp.log(bparams.clutter_density_per_m2)
-    ll_track = jnp.log1p(-bparams.outlier_prob) + ll_kf
-    ll_outlier = jnp.log(bparams.outlier_prob) + log_clutter
-    ll_pos_z1 = jnp.logaddexp(ll_track, ll_outlier)  # finite even when ll_kf underflows to -inf
-    ll_pos = jnp.where(is_z, ll_pos_z1, log_clutter)
+    p_d = detection_probability(o_p_pred, bparams)
+    log_kappa = log_clutter_intensity(bparams)
+    ll_mine = _log(p_d) + ll_kf
+    ll_det_z1 = jnp.logaddexp(_log(1.0 - p_d) + log_kappa, ll_mine)
     pred_coll = is_z & _collides(belief.mean[:, :2], o.ego_xy_m, env_params)
-    ll_hit = jnp.log(e) + ll_pos + _collision_log_lik(pred_coll, o.o_c, bparams)
-    return jnp.where(o.o_p, ll_hit, ll_miss), jnp.exp(ll_track - ll_pos_z1)
+    ll_det = jnp.where(is_z, ll_det_z1, log_kappa) + _collision_log_lik(pred_coll, o.o_c, bparams)
+    ll_none = jnp.where(is_z, _log(1.0 - p_d), 0.0)
+    return jnp.where(o.o_p, ll_det, ll_none), jnp.exp(ll_mine - ll_det_z1)
 
 
 def kalman_update(belief: Belief, mean_c, cov_c, own):
@@ -382,10 +404,14 @@ def normalise(belief: Belief, ll):
 
 
 def birth_log_evidence(o: Obs, env_params: EnvParams, bparams: BeliefParams):
-    """log P(o_t, birth) (scalar): a pedestrian no particle expected, with prior ``birth_prob``, its
-    position uniform at the clutter density, detected with ``p_detect``."""
-    return (jnp.log(bparams.birth_prob) + jnp.log(bparams.p_detect) + jnp.log(bparams.clutter_density_per_m2)
-            + _collision_log_lik(_collides(o.ped_xy_m, o.ego_xy_m, env_params), o.o_c, bparams))  # fmt: skip
+    """log P(o_t, birth) (scalar) in ``log_likelihood``'s units: a pedestrian no particle expected, with prior
+    ``birth_prob``, uniform over ``clutter_area_m2`` and detected there with p_D; and whether a birth can
+    explain the detection at all (bool: ``birth_prob`` > 0 and p_D > 0 there; with ``p_detect_hidden`` = 0
+    a detection from behind the truck is clutter, never a birth)."""
+    p_d = detection_probability(scenario.visible(o.ego_xy_m, o.ped_xy_m, env_params), bparams)
+    log_birth = (_log(bparams.birth_prob) + _log(p_d) - jnp.log(bparams.clutter_area_m2)
+                 + _collision_log_lik(_collides(o.ped_xy_m, o.ego_xy_m, env_params), o.o_c, bparams))  # fmt: skip
+    return log_birth, (bparams.birth_prob > 0) & (p_d > 0)
 
 
 def resample(u0, u_birth, belief: Belief, log_own, log_birth, use_birth, y, bparams: BeliefParams) -> Belief:
@@ -414,17 +440,18 @@ def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: 
     o_p_pred, o_r = predicted_observation(belief, o.ego_xy_m, env_params)
     # a reset particle moves to its anchor, hidden like the position it leaves (o_r = 0): o_p_pred stands
     bel, reset = conditional_reset(belief, o.o_p, o_r, bparams)
-    mean_c, cov_c, ll_kf = condition_on_position(bel.mean, bel.cov, o.ped_xy_m, observation_matrices(bparams)[1])
+    mean_c, cov_c, ll_kf = condition_on_position(bel.mean, bel.cov, o.ped_xy_m, observation_matrices(bparams)[1],
+                                                 bparams.latency_s)  # fmt: skip
     ll, p_own = log_likelihood(bel, o_p_pred, ll_kf, o, env_params, bparams)
-    # the z=1 particles that the sampled association (own pedestrian vs outlier) gives the detection to
+    # the z=1 particles that the sampled association (own pedestrian vs clutter) gives the detection to
     bel = kalman_update(bel, mean_c, cov_c, o.o_p & (bel.z > 0.5) & (u[:n] < p_own))
     bel, log_own = normalise(bel, ll)
     ess = effective_sample_size(bel.log_w)
-    use_birth = o.o_p & (n_b > 0) & (bparams.birth_prob > 0)
-    log_birth = birth_log_evidence(o, env_params, bparams)
+    log_birth, can_birth = birth_log_evidence(o, env_params, bparams)
+    use_birth = o.o_p & (n_b > 0) & can_birth
     birth_share = jnp.where(use_birth, jnp.exp(log_birth - jnp.logaddexp(log_own, log_birth)), 0.0)
-    # systematic resampling at low ESS and at every detection (births enter only then)
-    resampled = (ess < bparams.resample_ess_frac * n) | o.o_p
+    # systematic resampling at low ESS and whenever births enter
+    resampled = (ess < bparams.resample_ess_frac * n) | use_birth
     res = resample(u[-1], u[n:n + n_b], bel, log_own, log_birth, use_birth, o.ped_xy_m, bparams)
     out = jax.tree.map(lambda r, k: jnp.where(resampled, r, k), res, bel)
     return out, CorrectionInfo(jnp.sum(reset), ess, birth_share, resampled)
@@ -433,15 +460,23 @@ def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: 
 def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefParams):
     """How long the pedestrian has been seen standing, and the onset hazard that follows (semi-Markov:
     a pedestrian who has stood in view for ``settle_s`` has settled and resumes at ``settled_hazard_per_s``).
-    Standing = detected within ``settle_radius_m`` of where the current standing began. still_xy_m (2,),
-    standing_s () the previous step's; obs (10,). Returns (still_xy_m, standing_s, BeliefParams with the
-    hazard to use); with ``settle_s`` = 0 nothing is tracked and the hazard stays ``hazard_per_s``."""
+    Standing = detected within ``settle_radius_m``, or the sensor model's 3 ``meas_std_m`` if wider, of the mean
+    of the detections since the current standing began; a detection elsewhere in view starts a new standing. A step without a detection in view (a miss, or a detection from the
+    truck's shadow, which the sensor model calls clutter where ``p_detect_hidden`` = 0) leaves the count
+    as it is. still_xy_m (2,), standing_s () the previous step's; obs (10,). Returns (still_xy_m,
+    standing_s, BeliefParams with the hazard to use); with ``settle_s`` = 0 nothing is tracked and the
+    hazard stays ``hazard_per_s``."""
     if bparams.settle_s <= 0:
         return still_xy_m, standing_s, bparams
-    meas = obs[7:9]
-    near = (obs[6] > 0.5) & (jnp.linalg.norm(meas - still_xy_m) < bparams.settle_radius_m)
-    standing_s = jnp.where(near, standing_s + env_params.dt_s, 0.0)
-    still_xy_m = jnp.where(near, still_xy_m, meas)
+    o = split_obs(obs)
+    in_view = scenario.visible(o.ego_xy_m, o.ped_xy_m, env_params)
+    seen = o.o_p & (detection_probability(in_view, bparams) > 0)
+    radius_m = jnp.maximum(bparams.settle_radius_m, 3.0 * bparams.meas_std_m)
+    near = jnp.linalg.norm(o.ped_xy_m - still_xy_m) < radius_m
+    n_seen = jnp.round(standing_s / env_params.dt_s) + 1.0  # detections in the running mean still_xy_m
+    mean_xy = still_xy_m + (o.ped_xy_m - still_xy_m) / (n_seen + 1.0)
+    standing_s = jnp.where(seen, jnp.where(near, standing_s + env_params.dt_s, 0.0), standing_s)
+    still_xy_m = jnp.where(seen, jnp.where(near, mean_xy, o.ped_xy_m), still_xy_m)
     hazard = jnp.where(settled(standing_s, bparams), bparams.settled_hazard_per_s, bparams.hazard_per_s)
     return still_xy_m, standing_s, bparams.replace(hazard_per_s=hazard)
 

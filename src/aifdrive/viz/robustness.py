@@ -13,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from aifdrive import io as aio  # noqa: E402
-from aifdrive.agents.registry import LABELS  # noqa: E402
+from aifdrive.evaluation.robustness import label, point_agents  # noqa: E402
 
 ROWS = (("collision_rate", "collision rate"), ("time_to_goal_s", "time to goal [s]"))
 
@@ -34,9 +34,9 @@ def figure(doc: Mapping, path: Path | str, dpi: int = 130) -> Path:
         f = doc["faults"][name]
         for i, (metric, ylabel) in enumerate(ROWS):
             ax = axes[i, j]
-            for agent in doc["agents"]:
-                x, y, se = _series(doc, agent, name, metric)
-                ax.errorbar(x, y, yerr=se, marker="o", ms=4, capsize=2, label=LABELS.get(agent, agent))
+            for agent in point_agents(doc):
+                x, y, se = _series(doc, agent, name, metric)  # ours told: from the first level
+                ax.errorbar(x, y, yerr=se, marker="o", ms=4, capsize=2, label=label(agent))
             ax.grid(alpha=0.3)
             if i == 0:
                 ax.set_title(f"{f['label']}", fontsize=10)
