@@ -240,14 +240,14 @@ def test_plan_step_brakes_for_a_pedestrian_ahead_and_explains_the_plan(plan_step
 
 def test_observation_aware_off_is_the_open_loop_planner_bit_for_bit():
     """``active_inference.OPEN_LOOP`` (observation_aware=False, the settle rule and the passing options off) with
-    the heading-limited ego is the paper's open-loop algorithm: the actions of the planner before the
-    observation-aware term existed (tests/data/open_loop_actions.npz, 40 steps of a
-    sudden-stop episode, the observations fed from the file).
+    the heading-limited ego is the paper's open-loop algorithm: its actions on 40 steps of a sudden-stop episode
+    (tests/data/open_loop_actions.npz, the observations fed from the file) are those of revision 8c7c5bc. That
+    revision's planner was the one tested bit for bit against the planner before the observation-aware term
+    existed; its filter is the Bernoulli belief, which moved these actions (by up to 0.9 m/s^2 from step 12 on,
+    where the pedestrian is first seen), so the reference was made again with it.
 
-    XLA's CPU code differs in the last bits between CPU families (up to 9e-6 m/s^2 here), so the file holds
-    one reference per family: ``actions_mps2`` (made by that planner) and ``actions_mps2_amd_epyc`` (made by
-    revision 3a94d1f on an AMD EPYC, a planner that passed this test bit for bit against the first). The
-    actions must equal one of them bit for bit; on a CPU family with neither, they must agree to 1e-4."""
+    XLA's CPU code differs in the last bits between CPU families, so the actions must equal the reference bit
+    for bit on the family that made it (x86-64, this repository's CI) and agree to 1e-4 on another."""
     ref = np.load(Path(__file__).parent / "data" / "open_loop_actions.npz")
     agent = active_inference.make(make_params("random", ego_point_mass=False), **active_inference.OPEN_LOOP)
     act = jax.jit(agent.act)
