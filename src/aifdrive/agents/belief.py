@@ -79,6 +79,8 @@ class BeliefParams:
     clutter_area_m2: float = ranged(400.0, 0.0, 1e8, open_lo=True,
                                     doc="area the sensor reports in: clutter and births are uniform over it")  # fmt: skip
     latency_s: float = ranged(0.0, 0.0, 10.0, doc="age of a detection: it measures x - latency * v")
+    gate_sigma: float = ranged(10.0, 0.0, 1e3, open_lo=True,
+                               doc="validation gate: a detection farther than this many sigma (Mahalanobis) is never a particle's own")  # fmt: skip
     collision_obs_error: float = ranged(0.01, 0.0, 0.5, open_lo=True, doc="P(o_c differs from the predicted collision)")
     # -- birth: a detection where no particle expected one
     birth_prob: float = ranged(0.01, 0.0, 1.0, doc="per-step prior of a pedestrian appearing where no particle expected it")
@@ -368,7 +370,7 @@ class CorrectionInfo(NamedTuple):
     resampled: jax.Array  # bool
 
 
-def log_likelihood(belief: Belief, o_p_pred, ll_kf, o: Obs, env_params: EnvParams, bparams: BeliefParams):
+def log_likelihood(belief: Belief, o_p_pred, ll_kf, maha, o: Obs, env_params: EnvParams, bparams: BeliefParams):
     """The Bernoulli filter's likelihood for at most one detection (Ristic et al. 2013), log (N,), up to a
     factor common to all particles; and, per particle, P(the detection is its own pedestrian, not clutter) (N,).
 
@@ -376,16 +378,19 @@ def log_likelihood(belief: Belief, o_p_pred, ll_kf, o: Obs, env_params: EnvParam
     z=0: no detection 1; a detection kappa (it is clutter). A detection also weighs P(o_c | s').
     Divided by kappa this is (1 - p_D) + p_D g / kappa: a detection is weighed between "mine" and
     clutter, so no single detection can move the whole belief. ``o_p_pred`` (N,) = z & in view;
-    ``ll_kf`` (N,) is log N(x; H mean, S)."""
+    ``ll_kf`` (N,) is log N(x; H mean, S), ``maha`` (N,) its squared Mahalanobis distance: outside the
+    validation gate (``gate_sigma``) g is 0, so a detection no model noise explains never drags a particle's
+    kinematics (at the default sensor, a 10-sigma detection is clutter with odds above e^30 anyway)."""
     is_z = belief.z > 0.5
     p_d = detection_probability(o_p_pred, bparams)
     log_kappa = log_clutter_intensity(bparams)
-    ll_mine = _log(p_d) + ll_kf
+    in_gate = maha <= bparams.gate_sigma**2
+    ll_mine = jnp.where(in_gate, _log(p_d) + ll_kf, 2.0 * _LOG_FLOOR)
     ll_det_z1 = jnp.logaddexp(_log(1.0 - p_d) + log_kappa, ll_mine)
     pred_coll = is_z & _collides(belief.mean[:, :2], o.ego_xy_m, env_params)
     ll_det = jnp.where(is_z, ll_det_z1, log_kappa) + _collision_log_lik(pred_coll, o.o_c, bparams)
     ll_none = jnp.where(is_z, _log(1.0 - p_d), 0.0)
-    return jnp.where(o.o_p, ll_det, ll_none), jnp.exp(ll_mine - ll_det_z1)
+    return jnp.where(o.o_p, ll_det, ll_none), jnp.where(in_gate, jnp.exp(ll_mine - ll_det_z1), 0.0)
 
 
 def kalman_update(belief: Belief, mean_c, cov_c, own):
@@ -440,9 +445,9 @@ def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: 
     o_p_pred, o_r = predicted_observation(belief, o.ego_xy_m, env_params)
     # a reset particle moves to its anchor, hidden like the position it leaves (o_r = 0): o_p_pred stands
     bel, reset = conditional_reset(belief, o.o_p, o_r, bparams)
-    mean_c, cov_c, ll_kf = condition_on_position(bel.mean, bel.cov, o.ped_xy_m, observation_matrices(bparams)[1],
+    mean_c, cov_c, ll_kf, maha = condition_on_position(bel.mean, bel.cov, o.ped_xy_m, observation_matrices(bparams)[1],
                                                  bparams.latency_s)  # fmt: skip
-    ll, p_own = log_likelihood(bel, o_p_pred, ll_kf, o, env_params, bparams)
+    ll, p_own = log_likelihood(bel, o_p_pred, ll_kf, maha, o, env_params, bparams)
     # the z=1 particles that the sampled association (own pedestrian vs clutter) gives the detection to
     bel = kalman_update(bel, mean_c, cov_c, o.o_p & (bel.z > 0.5) & (u[:n] < p_own))
     bel, log_own = normalise(bel, ll)

@@ -43,7 +43,8 @@ def condition_on_position(mean, cov, y, R, lag_s=0.0):
     (H = [I2, -lag_s I2]: constant velocity over the lag; 0 gives the position), with the 2 x 2 solve
     written out (fast under vmap on a CPU).
 
-    Batched: mean (N, 4), cov (N, 4, 4), y (2,), R (2, 2), lag_s scalar. Returns (mean, cov, log-likelihood (N,)).
+    Batched: mean (N, 4), cov (N, 4, 4), y (2,), R (2, 2), lag_s scalar. Returns (mean, cov,
+    log-likelihood (N,), squared Mahalanobis distance of the innovation (N,)).
     """
     PHt = cov[:, :, :2] - lag_s * cov[:, :, 2:]  # (N, 4, 2)
     S = PHt[:, :2] - lag_s * PHt[:, 2:] + R
@@ -58,7 +59,7 @@ def condition_on_position(mean, cov, y, R, lag_s=0.0):
     cov_new = 0.5 * (cov_new + jnp.swapaxes(cov_new, -1, -2)) + _JITTER * jnp.eye(4, dtype=cov.dtype)
     maha = jnp.einsum("ni,nij,nj->n", r, S_inv, r)
     ll = -0.5 * (maha + jnp.log(det)) - _LOG_2PI
-    return mean + jnp.einsum("nij,nj->ni", K, r), cov_new, ll
+    return mean + jnp.einsum("nij,nj->ni", K, r), cov_new, ll, maha
 
 
 def effective_sample_size(log_w):
