@@ -88,6 +88,9 @@ CASES = [
         *WORLD,
     ]],
     (["run", "--out", "{file}"], "out"),
+    (["view", "{out}"], "RUN_DIR"),  # an evaluate folder, not a run's
+    (["view", "{file}"], "RUN_DIR"),
+    (["view", "--step", "-1", "{out}"], "--step"),
     *[(["bench", *a], n) for a, n in [
         (["--m", "1"], "--m"),
         (["--m", "5"], "--m"),  # fewer candidates than the planner's 10 elites
@@ -180,7 +183,8 @@ def no_compute(monkeypatch):
 
     targets = ["aifdrive.evaluation.simulate.simulate", "aifdrive.evaluation.single.run_episode",
                "aifdrive.evaluation.bench.time_agent_step", "aifdrive.evaluation.bench.pin_to_one_core",
-               "aifdrive.evaluation.store.FolderLock", "aifdrive.viz.search.make_all"]  # fmt: skip
+               "aifdrive.evaluation.store.FolderLock", "aifdrive.viz.search.make_all",
+               "aifdrive.viz.viewer.write_page"]  # fmt: skip
     try:
         import aifdrive.training.train  # noqa: F401  (needs torch: the "rl" extra)
 

@@ -27,7 +27,7 @@ def test_run_each_agent_writes_the_record_and_names_the_agent(agent, tmp_path):
     args = ["run", "--agent", agent, "--mode", "hesitant", "--seed", "2", "-p", "max_steps=6", *TINY[agent], "--out", str(out)]
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "episode.gif", "episode.png", "trace.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["agent_info.npz", "config.json", "episode.gif", "episode.html", "episode.png", "trace.csv"]
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["agent"] == agent and res.output.startswith(f"{agent}, hesitant (hesitant) seed 2:")
     rows = trace.read_trace_csv(out / "trace.csv")

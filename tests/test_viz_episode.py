@@ -27,7 +27,7 @@ def run_dir(tmp_path_factory):
 
 def test_run_writes_the_record_and_the_pictures(run_dir):
     out, output = run_dir
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "episode.gif", "episode.png", "trace.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["agent_info.npz", "config.json", "episode.gif", "episode.html", "episode.png", "trace.csv"]
     rows = trace.read_trace_csv(out / "trace.csv")
     assert list(rows[0])[: len(trace.TRACE_COLUMNS)] == list(trace.TRACE_COLUMNS)
     assert {"presence_belief", "action_lon_mps2", "action_lat_mps2", "plan_ms"} <= set(rows[0])

@@ -7,6 +7,7 @@ parameter and exit code 2, before anything runs.
 from __future__ import annotations
 
 import enum
+import json
 import inspect
 from pathlib import Path
 from typing import List, NamedTuple, Optional, get_type_hints
@@ -113,10 +114,12 @@ def run(
     out: Path = typer.Option(Path("runs/run"), help="output folder"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help="world parameter override NAME=VALUE (repeatable)"),
     gif: bool = typer.Option(True, help="write episode.gif (with the agent's particles, plan, B_t gauge where it has them)"),
+    page: bool = typer.Option(True, help="write episode.html, the step-by-step page (aifdrive view)"),
 ) -> None:
-    """Run one episode of an agent: print the outcome, write trace.csv, config.json, episode.png
-    (trajectory, speed, B_t(z_p) or the actions) and episode.gif. An option that does not apply to the
-    agent (e.g. --b0 for ppo_lstm) ends with exit code 2."""
+    """Run one episode of an agent: print the outcome, write trace.csv, agent_info.npz, config.json,
+    episode.png (trajectory, speed, B_t(z_p) or the actions), episode.gif and episode.html (the page that
+    replays it step by step and, for active inference, says why it acts). An option that does not apply to
+    the agent (e.g. --b0 for ppo_lstm) ends with exit code 2."""
     from aifdrive.evaluation import run as run_lib
     from aifdrive.evaluation import simulate as sim
     from aifdrive.evaluation import single, spec
@@ -142,6 +145,10 @@ def run(
               **({"agent_params": params} if params is not None else {"agent_params_digest": digest})}  # fmt: skip
     s = single.write_episode(rec, env, out, config)
     episode.write_pictures(rec, env, out, title=f"{agent_.name}: {s['outcome']}", gif=gif)
+    if page:
+        from aifdrive.viz import viewer
+
+        viewer.write_page(out)
     pt = f"pass time {s['pass_time_s']:.1f} s" if s["passed"] else "no pass"
     typer.echo(
         f"{agent_.name}, {mode.value} ({s['ped_mode']}) seed {seed}: {s['outcome']}, {pt}, "
@@ -149,6 +156,37 @@ def run(
         f"act {s['mean_plan_ms']:.1f} ms/step (compile {s['compile_s']:.1f} s, {s['xla_compiles']['cache_hits']} of "
         f"{s['xla_compiles']['n']} XLA compilations from the cache) -> {out}"
     )
+
+
+@app.command()
+def view(
+    run_dir: Path = typer.Argument(..., help="a folder written by aifdrive run"),
+    screenshot: Optional[Path] = typer.Option(None, help="also write a PNG of the page (needs playwright and Chromium)"),
+    step: int = typer.Option(0, min=0, help="with --screenshot: the step shown"),
+) -> None:
+    """Write RUN_DIR/episode.html: one self-contained page (works offline) that replays the episode step by
+    step with a slider, play / pause and the arrow keys; for active inference also its particles, the plan
+    and its runner-up, B_t(z_p) and the mode shares, the EFE terms of both plans and a sentence on what decided."""
+    from aifdrive.evaluation import single
+    from aifdrive.viz import viewer
+
+    missing = [n for n in ("trace.csv", "config.json") if not (run_dir / n).is_file()]
+    if missing:
+        raise _bad_input(ValueError(f"RUN_DIR must be a folder written by aifdrive run; {run_dir} has no {', '.join(missing)}"))
+    cfg = json.loads((run_dir / "config.json").read_text())
+    if "world" not in cfg:
+        raise _bad_input(ValueError(f"RUN_DIR must be a folder written by aifdrive run; {run_dir}/config.json has no world"))
+    n_steps = cfg.get("summary", {}).get("n_steps", 0)
+    if screenshot is not None and step > n_steps:
+        raise _bad_input(ValueError(f"--step must be in [0, {n_steps}] (the episode's steps); got {step}"))
+    path = viewer.write_page(run_dir)
+    extra = "" if (run_dir / single.AGENT_ARRAYS).exists() else f" (no {single.AGENT_ARRAYS}: the scene only)"
+    typer.echo(f"{path} ({path.stat().st_size / 1e6:.2f} MB){extra}")
+    if screenshot is not None:
+        try:
+            typer.echo(viewer.screenshot(path, screenshot, step))
+        except (ImportError, FileNotFoundError) as err:
+            raise _bad_input(err) from None
 
 
 @app.command()

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from aifdrive import config
 from aifdrive.agents import belief as belief_lib
 from aifdrive.agents import efe, hypotheses, planner
+from aifdrive.agents import explain as explain_lib
 from aifdrive.agents.base import Agent
 from aifdrive.world import scenario
 from aifdrive.world.params import EnvParams
@@ -94,8 +95,23 @@ def init(key, params: AIFParams) -> AIFState:
     )
 
 
-def act(key, state: AIFState, obs, params: AIFParams):
-    """Update the belief with ``obs`` (10,), plan, return (action (2,) [m/s^2], state, info)."""
+class _Step(NamedTuple):
+    """One step's decision and what explaining it needs (``act``, ``explain``)."""
+
+    action_mps2: jax.Array
+    state: AIFState
+    info: dict
+    plan: planner.PlanResult
+    ego_xy_m: jax.Array
+    ego_v_mps: jax.Array
+    bel: belief_lib.Belief
+    ped_xy_m: jax.Array  # (N, T, 2) the rollouts the plan was scored against
+    ped_weight: jax.Array  # (N,)
+    seen_now: jax.Array  # (N,) each particle in view now
+    expected: jax.Array  # (N,) its maneuver is the belief's own
+
+
+def _step(key, state: AIFState, obs, params: AIFParams) -> _Step:
     k_upd, k_inj, k_roll, k_plan = jax.random.split(key, 4)
     env, pp = params.env, params.planner
     still_xy, standing_s, bp = belief_lib.settle(state.still_xy_m, state.standing_s, obs, env, params.belief)
@@ -107,9 +123,9 @@ def act(key, state: AIFState, obs, params: AIFParams):
     ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env,
                                           seen_now, belief_lib.settled(standing_s, params.belief))  # fmt: skip
     ped_weight = jnp.exp(bel.log_w) * bel.z
+    expected = maneuver == hypotheses.NORMAL
     res, terms, planned_xy = planner.plan_step(
-        k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env, seen_now,
-        maneuver == hypotheses.NORMAL,
+        k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env, seen_now, expected,
     )
     info = {
         "presence_belief": belief_lib.presence_probability(bel),
@@ -121,8 +137,44 @@ def act(key, state: AIFState, obs, params: AIFParams):
         "maneuver": maneuver,
         **{f"efe_{k}": v for k, v in terms.items()},
     }
-    return res.actions_mps2[0], AIFState(bel, res.actions_mps2, state.step + 1, still_xy, standing_s), info
+    new_state = AIFState(bel, res.actions_mps2, state.step + 1, still_xy, standing_s)
+    return _Step(res.actions_mps2[0], new_state, info, res, ego_xy, ego_v, bel, ped_xy, ped_weight, seen_now, expected)
+
+
+def act(key, state: AIFState, obs, params: AIFParams):
+    """Update the belief with ``obs`` (10,), plan, return (action (2,) [m/s^2], state, info)."""
+    s = _step(key, state, obs, params)
+    return s.action_mps2, s.state, s.info
+
+
+N_TOP = 4  # candidates the episode page draws beside the plan
+
+
+def explain(key, state: AIFState, obs, params: AIFParams):
+    """``act``, with what the episode page needs in info (``agents.explain``): the best ``N_TOP`` candidates
+    of the last sample set (``top_xy``, ``top_cost``), the runner-up (``runner_up_xy``, its first action,
+    ``runner_up_cost``, ``runner_up_efe_<term>``), each particle's mode (``particles_crossing``) and the share of
+    the z=1 weight in the truck's shadow (``hidden_share``). The same action as ``act``; ``aifdrive bench``
+    times ``act``, so this scoring stays off the benchmarked step."""
+    s = _step(key, state, obs, params)
+    cost_fn = planner.plan_costs(s.ego_xy_m, s.ego_v_mps, s.ped_xy_m, s.ped_weight, params.prefs, params.env, s.seen_now,
+                                 s.expected)  # fmt: skip
+    alt = explain_lib.alternatives(s.plan, cost_fn, s.ego_xy_m, s.ego_v_mps, params.env, N_TOP)
+    w = jnp.exp(s.bel.log_w) * s.bel.z
+    info = {
+        **s.info,
+        "particles_crossing": s.bel.crossing,
+        "hidden_share": jnp.sum(w * ~s.seen_now) / jnp.maximum(jnp.sum(w), 1e-30),
+        "top_xy": alt.top_xy_m,
+        "top_cost": alt.top_cost,
+        "runner_up_xy": alt.runner_up_xy_m,
+        "runner_up_lon_mps2": alt.runner_up_action_mps2[0],
+        "runner_up_lat_mps2": alt.runner_up_action_mps2[1],
+        "runner_up_cost": alt.runner_up_cost,
+        **{f"runner_up_efe_{k}": v for k, v in alt.runner_up_terms.items()},
+    }
+    return s.action_mps2, s.state, info
 
 
 def make(env: EnvParams | None = None, **overrides) -> Agent:
-    return Agent(name="active_inference", params=make_params(env, **overrides), init=init, act=act)
+    return Agent(name="active_inference", params=make_params(env, **overrides), init=init, act=act, explain=explain)

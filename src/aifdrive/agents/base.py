@@ -29,6 +29,8 @@ class Agent(NamedTuple):
     params: Any  # pytree; includes the world parameters the agent's model assumes
     init: Callable  # (key, params) -> state
     act: Callable  # (key, state, obs, params) -> (action_mps2 (2,), state, info)
+    # ``act`` with more in info, for the episode page (``aifdrive run``); None: ``act`` says all the agent has
+    explain: Callable | None = None
 
 
 def with_world(params, env: EnvParams):

@@ -71,6 +71,8 @@ class PlanResult(NamedTuple):
     cost: jax.Array  # () G of the plan's sample set's best candidate
     std_mps2: jax.Array  # (T, 2) final sampling std
     weights: jax.Array  # (M,) MPPI weights of the last sample set
+    candidates_mps2: jax.Array  # (M, T, 2) the last sample set (what ``agents.explain`` compares the plan with)
+    costs: jax.Array  # (M,) their G
 
 
 def rollout_ego(xy_m, v_mps, actions_mps2, env: EnvParams):
@@ -232,7 +234,7 @@ def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams, primitives_
     cost = cost_fn(cand)
     w = jax.nn.softmax(-(cost - cost.min()) / pp.temperature)
     actions = clip_action(jnp.einsum("m,mtc->tc", w, cand), env)
-    return PlanResult(actions_mps2=actions, cost=cost.min(), std_mps2=std, weights=w)
+    return PlanResult(actions_mps2=actions, cost=cost.min(), std_mps2=std, weights=w, candidates_mps2=cand, costs=cost)
 
 
 def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences, env: EnvParams, seen_now=None,

@@ -60,12 +60,14 @@ def make_agent(name: str, env: EnvParams, options: Sequence[tuple[str, str, Any]
 def run_episode(agent: Agent, env: EnvParams, seed: int) -> EpisodeRecord:
     """Run one episode, keys derived from ``seed`` as in ``rollout.episode`` (same outcome as the scan). The
     agent's parameters are arguments of its compiled step, as in a batch, so a second run of any parameters
-    loads that step from the persistent cache (``executor.enable_compilation_cache``) instead of compiling."""
+    loads that step from the persistent cache (``executor.enable_compilation_cache``) instead of compiling.
+    An agent with an ``explain`` step (the same action, more in info, for the episode page) runs that one,
+    and ``plan_ms`` times it."""
     enable_compilation_cache()
     before = compiles.snapshot()
     params = jax.device_put(with_world(agent.params, env))
     obs, s, k_init, k_loop = jax.jit(rollout.start)(jax.random.PRNGKey(seed), env)
-    act = jax.jit(agent.act)
+    act = jax.jit(agent.explain or agent.act)
     step = jax.jit(scenario.step)
     a_state = agent.init(k_init, params)
     states, observations, actions, infos, plan_ms = [s], [obs], [], [], []
@@ -121,26 +123,48 @@ def episode_summary(rec: EpisodeRecord, env: EnvParams) -> dict:
 
 
 def trace_rows(rec: EpisodeRecord, env: EnvParams) -> list[dict]:
-    """World trace rows plus presence_belief, action_lon_mps2, action_lat_mps2, plan_ms."""
+    """World trace rows plus presence_belief (NaN for an agent without a belief), action_lon_mps2,
+    action_lat_mps2, plan_ms, the measured detection (det_seen, det_x_m, det_y_m: the observation the agent
+    acted on) and every scalar of the agent's info (e.g. efe_<term>, runner_up_efe_<term>), in its order."""
     ep = rec.episode
     rows = trace.state_rows(ep.state, env)
+    scalars = {k: np.asarray(v) for k, v in ep.info.items() if np.ndim(v) == 1}
+    scalars.pop("presence_belief", None)
     belief = np.asarray(ep.info.get("presence_belief", np.full(len(rows), np.nan)))
+    obs = np.asarray(ep.obs)
     for i, r in enumerate(rows):
         r.update(
             presence_belief=float(belief[i]),
             action_lon_mps2=float(ep.action_mps2[i, 0]),
             action_lat_mps2=float(ep.action_mps2[i, 1]),
             plan_ms=float(rec.plan_ms[i]),
+            det_seen=int(obs[i, 6] > 0.5), det_x_m=float(obs[i, 7]), det_y_m=float(obs[i, 8]),
+            **{k: float(v[i]) for k, v in scalars.items()},
         )
     return rows
 
 
+AGENT_ARRAYS = "agent_info.npz"
+
+
+def write_agent_arrays(rec: EpisodeRecord, out_dir: Path) -> Path:
+    """The agent's per-step arrays (every info entry that is not a scalar: particles, plans, candidates),
+    stacked (S+1, ...) like the trace's rows, as ``out_dir/agent_info.npz``."""
+    arrays = {k: np.asarray(v) for k, v in rec.episode.info.items() if np.ndim(v) > 1}
+    path = Path(out_dir) / AGENT_ARRAYS
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
 def write_episode(rec: EpisodeRecord, env: EnvParams, out_dir: Path, config: dict) -> dict:
-    """trace.csv and config.json (``config`` with the summary and the run's metadata) into ``out_dir``;
-    returns the summary."""
+    """trace.csv, agent_info.npz and config.json (``config`` with the world, the summary and the run's
+    metadata) into ``out_dir``; returns the summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = episode_summary(rec, env)
     trace.write_trace_csv(out_dir / "trace.csv", trace_rows(rec, env))
-    aio.write_json(out_dir / "config.json", {**config, "summary": summary, **aio.run_metadata()})
+    write_agent_arrays(rec, out_dir)
+    aio.write_json(out_dir / "config.json", {**config, "world": env.to_dict(), "summary": summary, **aio.run_metadata()})
     return summary
