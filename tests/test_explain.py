@@ -66,6 +66,8 @@ def test_explain_acts_as_act_does():
     for k, v in info1.items():
         np.testing.assert_allclose(np.asarray(v), np.asarray(info2[k]), atol=1e-4, err_msg=k)
     assert set(info2) - set(info1) >= {"top_xy", "runner_up_xy", "runner_up_cost", "hidden_share", "particles_crossing"}
+    top_g = sum(sign * np.asarray(info2[f"top_efe_{k}"]) for k, sign in efe.TERMS.items())
+    np.testing.assert_allclose(top_g, np.asarray(info2["top_cost"]), rtol=1e-4, atol=1e-3)  # each candidate's terms
     runner_g = sum(sign * float(info2[f"runner_up_efe_{k}"]) for k, sign in efe.TERMS.items())
     assert runner_g == pytest.approx(float(info2["runner_up_cost"]), rel=1e-4, abs=1e-3)
     assert 0.0 <= float(info2["hidden_share"]) <= 1.0

@@ -152,7 +152,7 @@ N_TOP = 4  # candidates the episode page draws beside the plan
 
 def explain(key, state: AIFState, obs, params: AIFParams):
     """``act``, with what the episode page needs in info (``agents.explain``): the best ``N_TOP`` candidates
-    of the last sample set (``top_xy``, ``top_cost``), the runner-up (``runner_up_xy``, its first action,
+    of the last sample set (``top_xy``, ``top_cost``, ``top_efe_<term>``), the runner-up (``runner_up_xy``, its first action,
     ``runner_up_cost``, ``runner_up_efe_<term>``), each particle's mode (``particles_crossing``) and the share of
     the z=1 weight in the truck's shadow (``hidden_share``). The same action as ``act``; ``aifdrive bench``
     times ``act``, so this scoring stays off the benchmarked step."""
@@ -167,6 +167,7 @@ def explain(key, state: AIFState, obs, params: AIFParams):
         "hidden_share": jnp.sum(w * ~s.seen_now) / jnp.maximum(jnp.sum(w), 1e-30),
         "top_xy": alt.top_xy_m,
         "top_cost": alt.top_cost,
+        **{f"top_efe_{k}": v for k, v in alt.top_terms.items()},
         "runner_up_xy": alt.runner_up_xy_m,
         "runner_up_lon_mps2": alt.runner_up_action_mps2[0],
         "runner_up_lat_mps2": alt.runner_up_action_mps2[1],

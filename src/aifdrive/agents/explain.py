@@ -33,6 +33,7 @@ def decision(lon_mps2):
 class Alternatives(NamedTuple):
     top_xy_m: jax.Array  # (n_top, T, 2) the best candidates of the last sample set, best first
     top_cost: jax.Array  # (n_top,) their G
+    top_terms: dict  # name -> (n_top,) their discounted terms
     runner_up_xy_m: jax.Array  # (T, 2)
     runner_up_action_mps2: jax.Array  # (2,) its first action
     runner_up_cost: jax.Array  # () its G
@@ -49,7 +50,8 @@ def alternatives(res: planner.PlanResult, cost_fn, ego_xy_m, ego_v_mps, env: Env
     pick = jnp.concatenate([order[:n_top], runner[None]])
     g, terms = cost_fn(cand[pick])
     xy, _, _ = planner.rollout_ego(ego_xy_m, ego_v_mps, cand[pick], env)
-    return Alternatives(xy[:n_top], g[:n_top], xy[-1], cand[runner, 0], g[-1], {k: v[-1] for k, v in terms.items()})
+    return Alternatives(xy[:n_top], g[:n_top], {k: v[:n_top] for k, v in terms.items()}, xy[-1], cand[runner, 0], g[-1],
+                        {k: v[-1] for k, v in terms.items()})  # fmt: skip
 
 
 def term_gaps(chosen: Mapping[str, float], runner_up: Mapping[str, float]) -> dict:
