@@ -47,7 +47,7 @@ def test_options_reach_the_active_inference_agent(tmp_path, monkeypatch):
 
     seen = {}
 
-    def stop(agent, env, seed):  # the episode itself is the slow test above
+    def stop(agent, env, seed, **_):  # the episode itself is the slow test above
         seen.update(agent=agent, seed=seed, max_steps=int(env.max_steps))
         raise SystemExit(0)
 

@@ -62,9 +62,11 @@ def test_explain_acts_as_act_does():
     obs = rollout.start(key, env)[0]
     a1, s1, info1 = jax.jit(aif.act)(key, state, obs, params)
     a2, s2, info2 = jax.jit(aif.explain)(key, state, obs, params)
-    np.testing.assert_allclose(np.asarray(a1), np.asarray(a2), atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))  # the same action, bit for bit
+    for x, y in zip(jax.tree.leaves(s1), jax.tree.leaves(s2)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for k, v in info1.items():
-        np.testing.assert_allclose(np.asarray(v), np.asarray(info2[k]), atol=1e-4, err_msg=k)
+        np.testing.assert_array_equal(np.asarray(v), np.asarray(info2[k]), err_msg=k)
     assert set(info2) - set(info1) >= {"top_xy", "runner_up_xy", "runner_up_cost", "hidden_share", "particles_crossing"}
     top_g = sum(sign * np.asarray(info2[f"top_efe_{k}"]) for k, sign in efe.TERMS.items())
     np.testing.assert_allclose(top_g, np.asarray(info2["top_cost"]), rtol=1e-4, atol=1e-3)  # each candidate's terms

@@ -86,6 +86,8 @@ def test_the_page_of_a_real_episode_follows_its_trace(runs, browser, tmp_path):
     assert page.inner_text("#why") == want
     page.keyboard.press("ArrowLeft")
     assert page.evaluate("window.viewer.step") == k - 1
+    page.evaluate(f"window.viewer.setStep({len(rows) - 1})")
+    assert page.inner_text("#efe") == "the final state: not acted on"
     shot = tmp_path / "episode.png"
     page.screenshot(path=str(shot), full_page=True)
     assert shot.stat().st_size > 20_000
@@ -109,6 +111,7 @@ def test_the_page_is_one_offline_file(runs):
     data = viewer.page_data(runs["active_inference"])
     assert data["n"] == len(trace.read_trace_csv(runs["active_inference"] / "trace.csv"))
     assert len(data["particles"][5]) <= viewer.MAX_PARTICLES and len(data["top"][5]) == 4
+    assert data["why"][-1] == "the final state: not acted on"  # its info repeats the step before
 
 
 def test_view_rebuilds_the_page_and_refuses_a_folder_that_is_not_a_run(runs, tmp_path):

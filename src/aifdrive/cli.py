@@ -138,7 +138,7 @@ def run(
         agent_ = single.make_agent(agent, env, options, extra)
     except (ValueError, FileNotFoundError) as err:  # FileNotFoundError: --set checkpoint_dir=... of ppo_lstm
         raise _bad_input(err) from None
-    rec = single.run_episode(agent_, env, seed)
+    rec = single.run_episode(agent_, env, seed, explain=page)
     params, digest = run_lib.params_record(agent_)
     config = {"agent": agent_.name, "mode": mode.value, "seed": seed,
               "overrides": {k: v for _, k, v in options} | extra,
@@ -150,10 +150,11 @@ def run(
 
         viewer.write_page(out)
     pt = f"pass time {s['pass_time_s']:.1f} s" if s["passed"] else "no pass"
+    scored = " with the page's runner-up scoring" if rec.explained else ""
     typer.echo(
         f"{agent_.name}, {mode.value} ({s['ped_mode']}) seed {seed}: {s['outcome']}, {pt}, "
         f"min distance {s['min_distance_m']:.2f} m, min TTC {s['min_ttc_s']:.2f} s, "
-        f"act {s['mean_plan_ms']:.1f} ms/step (compile {s['compile_s']:.1f} s, {s['xla_compiles']['cache_hits']} of "
+        f"act {s['mean_plan_ms']:.1f} ms/step{scored} (compile {s['compile_s']:.1f} s, {s['xla_compiles']['cache_hits']} of "
         f"{s['xla_compiles']['n']} XLA compilations from the cache) -> {out}"
     )
 
@@ -175,7 +176,8 @@ def view(
         raise _bad_input(ValueError(f"RUN_DIR must be a folder written by aifdrive run; {run_dir} has no {', '.join(missing)}"))
     cfg = json.loads((run_dir / "config.json").read_text())
     if "world" not in cfg:
-        raise _bad_input(ValueError(f"RUN_DIR must be a folder written by aifdrive run; {run_dir}/config.json has no world"))
+        raise _bad_input(ValueError(f"RUN_DIR must be a folder written by aifdrive run; {run_dir}/config.json has no world "
+                                    "(written by an older aifdrive: run the episode again)"))
     n_steps = cfg.get("summary", {}).get("n_steps", 0)
     if screenshot is not None and step > n_steps:
         raise _bad_input(ValueError(f"--step must be in [0, {n_steps}] (the episode's steps); got {step}"))
@@ -185,8 +187,8 @@ def view(
     if screenshot is not None:
         try:
             typer.echo(viewer.screenshot(path, screenshot, step))
-        except (ImportError, FileNotFoundError) as err:
-            raise _bad_input(err) from None
+        except Exception as err:  # no playwright, no Chromium, or a browser that would not start
+            raise _bad_input(ValueError(f"--screenshot: {err}".splitlines()[0])) from None
 
 
 @app.command()

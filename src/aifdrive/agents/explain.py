@@ -17,8 +17,8 @@ from aifdrive.agents import efe, planner
 from aifdrive.world.params import EnvParams
 
 DECISIONS = ("brakes", "holds its speed", "speeds up")
-# a first longitudinal action below -0.5 m/s^2 brakes, above +0.5 speeds up: the comfort term's scale
-# (a 0.5 m/s^2 step costs 0.03 nats), so "holds its speed" is what a passenger would not notice
+# a first longitudinal action below -0.5 m/s^2 brakes, above +0.5 speeds up: below the comfort term's notice
+# (0.5 (0.5 / 3)^2 = 0.014 nats a step at its 3 m/s^2 std), so "holds its speed" is what a passenger would not feel
 DECISION_MPS2 = 0.5
 TERM_WORDS = {"progress": "progress", "lane": "keeping its lane", "edges": "the road edge", "comfort": "comfort",
               "collision": "collision risk", "contingency": "contingency cost", "epistemic": "information gain"}  # fmt: skip
@@ -31,7 +31,7 @@ def decision(lon_mps2):
 
 
 class Alternatives(NamedTuple):
-    top_xy_m: jax.Array  # (n_top, T, 2) the best candidates of the last sample set, best first
+    top_xy_m: jax.Array  # (min(n_top, M), T, 2) the best candidates of the last sample set, best first
     top_cost: jax.Array  # (n_top,) their G
     top_terms: dict  # name -> (n_top,) their discounted terms
     runner_up_xy_m: jax.Array  # (T, 2)
@@ -44,14 +44,15 @@ def alternatives(res: planner.PlanResult, cost_fn, ego_xy_m, ego_v_mps, env: Env
     """The runner-up of the plan ``res`` and the ``n_top`` best candidates of its last sample set, rescored
     by ``cost_fn`` (``planner.plan_costs``: actions (m, T, 2) -> (G, terms)). ego (2,) now."""
     cand, cost = res.candidates_mps2, res.costs
+    n = min(n_top, cand.shape[0])  # M may be below n_top (M >= 2)
     other = decision(cand[:, 0, 0]) != decision(res.actions_mps2[0, 0])
     order = jnp.argsort(cost)
     runner = jnp.where(jnp.any(other), jnp.argmin(jnp.where(other, cost, jnp.inf)), order[1])
-    pick = jnp.concatenate([order[:n_top], runner[None]])
+    pick = jnp.concatenate([order[:n], runner[None]])
     g, terms = cost_fn(cand[pick])
     xy, _, _ = planner.rollout_ego(ego_xy_m, ego_v_mps, cand[pick], env)
-    return Alternatives(xy[:n_top], g[:n_top], {k: v[:n_top] for k, v in terms.items()}, xy[-1], cand[runner, 0], g[-1],
-                        {k: v[-1] for k, v in terms.items()})  # fmt: skip
+    return Alternatives(xy[:n], g[:n], {k: v[:n] for k, v in terms.items()}, xy[n], cand[runner, 0], g[n],
+                        {k: v[n] for k, v in terms.items()})  # fmt: skip
 
 
 def term_gaps(chosen: Mapping[str, float], runner_up: Mapping[str, float]) -> dict:

@@ -35,6 +35,7 @@ class EpisodeRecord:
     episode: rollout.Episode
     plan_ms: np.ndarray
     compile_s: float  # the agent step's tracing and compiling (or loading from the persistent cache)
+    explained: bool  # the episode ran the agent's ``explain`` step (for the page)
     xla: dict  # every XLA compilation of the episode (``compiles.since``)
 
 
@@ -57,17 +58,18 @@ def make_agent(name: str, env: EnvParams, options: Sequence[tuple[str, str, Any]
         raise
 
 
-def run_episode(agent: Agent, env: EnvParams, seed: int) -> EpisodeRecord:
+def run_episode(agent: Agent, env: EnvParams, seed: int, explain: bool = False) -> EpisodeRecord:
     """Run one episode, keys derived from ``seed`` as in ``rollout.episode`` (same outcome as the scan). The
     agent's parameters are arguments of its compiled step, as in a batch, so a second run of any parameters
     loads that step from the persistent cache (``executor.enable_compilation_cache``) instead of compiling.
-    An agent with an ``explain`` step (the same action, more in info, for the episode page) runs that one,
-    and ``plan_ms`` times it."""
+    With ``explain``, an agent that has an ``explain`` step (the same action, more in info, for the episode
+    page) runs that one, and ``plan_ms`` times it."""
     enable_compilation_cache()
     before = compiles.snapshot()
     params = jax.device_put(with_world(agent.params, env))
     obs, s, k_init, k_loop = jax.jit(rollout.start)(jax.random.PRNGKey(seed), env)
-    act = jax.jit(agent.explain or agent.act)
+    explained = explain and agent.explain is not None
+    act = jax.jit(agent.explain if explained else agent.act)
     step = jax.jit(scenario.step)
     a_state = agent.init(k_init, params)
     states, observations, actions, infos, plan_ms = [s], [obs], [], [], []
@@ -94,7 +96,7 @@ def run_episode(agent: Agent, env: EnvParams, seed: int) -> EpisodeRecord:
         alive=np.ones(len(states), bool),
         info=stack(infos + infos[-1:]),
     )
-    return EpisodeRecord(episode=episode, plan_ms=np.asarray(plan_ms + [0.0]), compile_s=compile_s,
+    return EpisodeRecord(episode=episode, plan_ms=np.asarray(plan_ms + [0.0]), compile_s=compile_s, explained=explained,
                          xla=compiles.since(before))
 
 
@@ -130,6 +132,8 @@ def trace_rows(rec: EpisodeRecord, env: EnvParams) -> list[dict]:
     rows = trace.state_rows(ep.state, env)
     scalars = {k: np.asarray(v) for k, v in ep.info.items() if np.ndim(v) == 1}
     scalars.pop("presence_belief", None)
+    clash = set(scalars) & {*rows[0], "action_lon_mps2", "action_lat_mps2", "plan_ms", "det_seen", "det_x_m", "det_y_m"}
+    assert not clash, f"agent info keys clash with trace columns: {sorted(clash)}"
     belief = np.asarray(ep.info.get("presence_belief", np.full(len(rows), np.nan)))
     obs = np.asarray(ep.obs)
     for i, r in enumerate(rows):

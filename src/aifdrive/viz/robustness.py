@@ -4,6 +4,7 @@ from robustness.json (``evaluation.robustness``) alone."""
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Mapping
 
@@ -39,7 +40,7 @@ def figure(doc: Mapping, path: Path | str, dpi: int = 130) -> Path:
                 ax.errorbar(x, y, yerr=se, marker="o", ms=4, capsize=2, label=label(agent))
             ax.grid(alpha=0.3)
             if i == 0:
-                ax.set_title(f"{f['label']}", fontsize=10)
+                ax.set_title(textwrap.fill(f["label"], 34), fontsize=10)  # the automotive label is long
             if i == len(ROWS) - 1:
                 ax.set_xlabel(f"{name} [{f['unit']}]")
             if j == 0:

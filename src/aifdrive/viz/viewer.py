@@ -72,6 +72,7 @@ def _particles(arrays: dict) -> tuple[list, dict]:
     for i in range(len(w)):
         idx = np.flatnonzero(z[i])
         idx = idx[np.argsort(-w[i, idx])][:MAX_PARTICLES]
+        idx = idx[np.all(np.isfinite(xy[i, idx]), -1)]  # JSON has no NaN (the belief keeps its means finite)
         steps.append([[round(float(xy[i, j, 0]), 2), round(float(xy[i, j, 1]), 2), round(float(w[i, j]), 5), int(cat[i, j])]
                       for j in idx])  # fmt: skip
     wz = w * z
@@ -88,7 +89,10 @@ def page_data(run_dir: Path | str) -> dict:
     rows = trace.read_trace_csv(run_dir / "trace.csv")
     cols = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     npz = run_dir / single.AGENT_ARRAYS
-    arrays = dict(np.load(npz)) if npz.exists() else {}
+    arrays = {}
+    if npz.exists():
+        with np.load(npz) as f:
+            arrays = dict(f)
     world = _world(cfg)
     s = cfg.get("summary", {})
     data = {
@@ -129,8 +133,8 @@ def page_data(run_dir: Path | str) -> dict:
             explain.sentence(cols["action_lon_mps2"][i], {k: cols[f"efe_{k}"][i] for k in names},
                              {k: cols[f"runner_up_efe_{k}"][i] for k in names}, cols["runner_up_lon_mps2"][i],
                              cols["hidden_share"][i])  # fmt: skip
-            for i in range(len(rows))
-        ]
+            for i in range(len(rows) - 1)
+        ] + ["the final state: not acted on"]
     return data
 
 
