@@ -152,15 +152,15 @@ N_TOP = 4  # candidates the episode page draws beside the plan
 
 def explain(key, state: AIFState, obs, params: AIFParams):
     """``act``, with what the episode page needs in info (``agents.explain``): the best ``N_TOP`` candidates
-    of the last sample set (``top_xy``, ``top_cost``, ``top_efe_<term>``), the runner-up (``runner_up_xy``, its first action,
-    ``runner_up_cost``, ``runner_up_efe_<term>``), each particle's mode (``particles_crossing``) and the share of
-    the z=1 weight in the truck's shadow (``hidden_share``). The same action as ``act``; ``aifdrive bench``
-    times ``act``, so this scoring stays off the benchmarked step."""
+    of the last sample set (``top_xy``, ``top_cost``, ``top_efe_<term>``), the runner-up (``runner_up_xy``,
+    its first action, ``runner_up_cost``, ``runner_up_efe_<term>``), each particle's mode
+    (``particles_crossing``) and the share of the z=1 weight in the truck's shadow (``hidden_share``). The
+    same action as ``act``; ``aifdrive bench`` times ``act``, so this scoring stays off the benchmarked step."""
     s = _step(key, state, obs, params)
-    cost_fn = planner.plan_costs(s.ego_xy_m, s.ego_v_mps, s.ped_xy_m, s.ped_weight, params.prefs, params.env, s.seen_now,
-                                 s.expected)  # fmt: skip
+    cost_fn = planner.plan_costs(s.ego_xy_m, s.ego_v_mps, s.ped_xy_m, s.ped_weight, params.prefs, params.env,
+                                 s.seen_now, s.expected)
     alt = explain_lib.alternatives(s.plan, cost_fn, s.ego_xy_m, s.ego_v_mps, params.env, N_TOP)
-    w = jnp.exp(s.bel.log_w) * s.bel.z
+    w = s.ped_weight
     info = {
         **s.info,
         "particles_crossing": s.bel.crossing,

@@ -155,11 +155,7 @@ def write_agent_arrays(rec: EpisodeRecord, out_dir: Path) -> Path:
     """The agent's per-step arrays (every info entry that is not a scalar: particles, plans, candidates),
     stacked (S+1, ...) like the trace's rows, as ``out_dir/agent_info.npz``."""
     arrays = {k: np.asarray(v) for k, v in rec.episode.info.items() if np.ndim(v) > 1}
-    path = Path(out_dir) / AGENT_ARRAYS
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(path)
-    return path
+    return aio.atomic_write(Path(out_dir) / AGENT_ARRAYS, lambda p: np.savez_compressed(p, **arrays), suffix=".npz")
 
 
 def write_episode(rec: EpisodeRecord, env: EnvParams, out_dir: Path, config: dict) -> dict:
@@ -170,5 +166,6 @@ def write_episode(rec: EpisodeRecord, env: EnvParams, out_dir: Path, config: dic
     summary = episode_summary(rec, env)
     trace.write_trace_csv(out_dir / "trace.csv", trace_rows(rec, env))
     write_agent_arrays(rec, out_dir)
-    aio.write_json(out_dir / "config.json", {**config, "world": env.to_dict(), "summary": summary, **aio.run_metadata()})
+    record = {**config, "world": env.to_dict(), "summary": summary, **aio.run_metadata()}
+    aio.write_json(out_dir / "config.json", record)
     return summary

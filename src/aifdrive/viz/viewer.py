@@ -22,6 +22,7 @@ from aifdrive import io as aio
 from aifdrive.agents import efe, explain
 from aifdrive.agents.hypotheses import MANEUVERS, NORMAL
 from aifdrive.evaluation import single, trace
+from aifdrive.viz.animation import NO_CAP_MPS
 from aifdrive.world import render
 from aifdrive.world.params import EnvParams
 
@@ -65,7 +66,7 @@ def _particles(arrays: dict) -> tuple[list, dict]:
     """Per step the drawn particles [x, y, weight, category] (the heaviest ``MAX_PARTICLES`` with z=1) and
     the belief's mode shares over time (absent, standing, crossing)."""
     xy, w, z = arrays["particles_xy"], arrays["particles_weight"], arrays["particles_z"] > 0.5
-    crossing = arrays.get("particles_crossing", np.zeros_like(z))
+    crossing = arrays.get("particles_crossing", np.zeros_like(z)).astype(bool)
     maneuver = arrays.get("maneuver", np.full(z.shape, NORMAL))
     cat = np.where(maneuver == NORMAL, crossing.astype(int), maneuver + 1)
     steps = []
@@ -73,11 +74,11 @@ def _particles(arrays: dict) -> tuple[list, dict]:
         idx = np.flatnonzero(z[i])
         idx = idx[np.argsort(-w[i, idx])][:MAX_PARTICLES]
         idx = idx[np.all(np.isfinite(xy[i, idx]), -1)]  # JSON has no NaN (the belief keeps its means finite)
-        steps.append([[round(float(xy[i, j, 0]), 2), round(float(xy[i, j, 1]), 2), round(float(w[i, j]), 5), int(cat[i, j])]
-                      for j in idx])  # fmt: skip
+        steps.append([[round(float(xy[i, j, 0]), 2), round(float(xy[i, j, 1]), 2), round(float(w[i, j]), 5),
+                       int(cat[i, j])] for j in idx])
     wz = w * z
-    shares = {"absent": _r(1.0 - wz.sum(1)), "standing": _r((wz * ~crossing.astype(bool)).sum(1)),
-              "crossing": _r((wz * crossing.astype(bool)).sum(1))}  # fmt: skip
+    shares = {"absent": _r(1.0 - wz.sum(1)), "standing": _r((wz * ~crossing).sum(1)),
+              "crossing": _r((wz * crossing).sum(1))}
     return steps, shares
 
 
@@ -117,7 +118,7 @@ def page_data(run_dir: Path | str) -> dict:
         data["runner_up"] = _r(arrays["runner_up_xy"], 2)
     if "ped_track_xy" in arrays:  # the planning baselines' tracked pedestrian and speed cap
         data["tracked"] = [_r(xy) if t else None for xy, t in zip(arrays["ped_track_xy"], cols["ped_tracked"])]
-        data["speed_cap_mps"] = _r(np.where(cols["speed_cap_mps"] >= 1e3 - 1, np.nan, cols["speed_cap_mps"]), 2)
+        data["speed_cap_mps"] = _r(np.where(cols["speed_cap_mps"] >= NO_CAP_MPS, np.nan, cols["speed_cap_mps"]), 2)
     if "particles_xy" in arrays:
         data["particles"], data["shares"] = _particles(arrays)
         data["categories"] = list(CATEGORIES)
