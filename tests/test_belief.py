@@ -487,3 +487,38 @@ def test_a_pedestrian_seen_standing_settles_after_settle_s_and_a_step_away_reset
     off = bl.BeliefParams(settle_s=0.0)
     assert bl.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # settle_s = 0: the constant hazard
     assert bool(bl.settled(t, bp)) and not bool(bl.settled(t_moved, bp)) and not bool(bl.settled(t, off))
+
+
+def _read_noise(noise_std_m, n_steps, bparams=BP, phantom_at=None, seed=0):
+    """Run ``adapt_noise`` over a pedestrian walking 1.4 m/s across, seen from an ego 15 m before it, with
+    detections of noise ``noise_std_m`` (one replaced by a detection 8 m away at step ``phantom_at``);
+    returns the read meas_std_m after each step (n_steps,)."""
+    env = make_params()
+    t = np.arange(n_steps) * env.dt_s
+    true_xy = np.stack([np.full(n_steps, 15.0), -2.0 + 1.4 * t], axis=1)
+    ego = (0.0, 0.0)
+    assert bool(np.all(np.asarray(scenario.visible(jnp.array(ego), jnp.asarray(true_xy, jnp.float32), env))))
+    det = true_xy + noise_std_m * np.random.default_rng(seed).standard_normal(true_xy.shape)
+    if phantom_at is not None:
+        det[phantom_at] += (8.0, 0.0)
+
+    def body(track, y):
+        track, bp = bl.adapt_noise(track, _obs(ego, seen=True, ped_xy=y), env, bparams)
+        return track, bp.meas_std_m
+
+    _, read = jax.lax.scan(body, bl.init_noise_track(), jnp.asarray(det, jnp.float32))
+    return np.asarray(read)
+
+
+def test_the_read_noise_finds_the_sensors_noise_and_stays_at_the_told_one_on_a_clean_sensor():
+    read = _read_noise(0.4, 60)
+    assert 0.3 < np.median(read[30:]) < 0.5  # 2 s of detections reach it from the told 0.1 m
+    assert np.all(_read_noise(0.0, 60) == BP.meas_std_m)  # the told noise is the floor, exactly
+    assert np.all(_read_noise(0.4, 60, BP.replace(noise_adapt_rate=0.0)) == BP.meas_std_m)  # off: told only
+
+
+def test_one_phantom_moves_the_read_noise_by_three_steps_at_most():
+    """A phantom enters three second differences: the median steps up three times (x e^0.15), no more."""
+    read = _read_noise(0.02, 40, phantom_at=20)
+    assert read[19] == BP.meas_std_m and read[22] > read[21] > read[20] > BP.meas_std_m
+    assert read.max() <= BP.meas_std_m * np.exp(1.5 * BP.noise_adapt_rate) * 1.0001

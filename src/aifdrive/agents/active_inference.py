@@ -65,16 +65,16 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
     return config.route_overrides(AIFParams(env=env), ("belief", "planner", "prefs", "hyp"), overrides)
 
 
-# The overrides that give the paper's open-loop planner: observation-aware planning and the settle rule off, and
-# every passing option at its off value, on the open-loop planners' 0.4 s grid, with that planner's filter
-# (measurement noise 0.2 m; docs/model.md) and the shared preferences' speed and collision price. With the
+# The overrides that give the paper's open-loop planner: observation-aware planning, the settle rule and the noise
+# reading off, and every passing option at its off value, on the open-loop planners' 0.4 s grid, with that planner's
+# filter (measurement noise 0.2 m; docs/model.md) and the shared preferences' speed and collision price. With the
 # heading-limited ego (world ego_point_mass=False) its actions are those of the planner before any of these
 # existed, bit for bit (tests/test_planner.py).
 OPEN_LOOP = dict(observation_aware=False, settle_s=0.0, lateral_primitive_share=0.0, crawl_speed_mps=0.0,
                  surge_until_settled=False, ahead_absorbing=True, lane_free_ahead_m=0.0, settled_rollout_factor=1.0,
                  standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25, ped_term_stride=4,
                  epistemic_stride=8, reverse_max_speed_mps=0.0, runner_speed_mps=0.0, returner_speed_mps=0.0,
-                 meas_std_m=0.2, desired_speed_mps=10.0, collision_log_prob=-100.0)  # fmt: skip
+                 meas_std_m=0.2, noise_adapt_rate=0.0, desired_speed_mps=10.0, collision_log_prob=-100.0)  # fmt: skip
 
 
 class AIFState(NamedTuple):
@@ -83,6 +83,7 @@ class AIFState(NamedTuple):
     step: jax.Array  # int
     still_xy_m: jax.Array  # (2,) where the pedestrian's current standing began (belief.settle)
     standing_s: jax.Array  # () how long it has been seen standing there
+    noise: belief_lib.NoiseTrack  # the sensor's noise read from the detections (belief.adapt_noise)
 
 
 def init(key, params: AIFParams) -> AIFState:
@@ -92,6 +93,7 @@ def init(key, params: AIFParams) -> AIFState:
         step=jnp.array(0, jnp.int32),
         still_xy_m=jnp.zeros(2, jnp.float32),
         standing_s=jnp.zeros((), jnp.float32),
+        noise=belief_lib.init_noise_track(),
     )
 
 
@@ -114,7 +116,8 @@ class _Step(NamedTuple):
 def _step(key, state: AIFState, obs, params: AIFParams) -> _Step:
     k_upd, k_inj, k_roll, k_plan = jax.random.split(key, 4)
     env, pp = params.env, params.planner
-    still_xy, standing_s, bp = belief_lib.settle(state.still_xy_m, state.standing_s, obs, env, params.belief)
+    noise, bp = belief_lib.adapt_noise(state.noise, obs, env, params.belief)
+    still_xy, standing_s, bp = belief_lib.settle(state.still_xy_m, state.standing_s, obs, env, bp)
     bel = belief_lib.update(k_upd, state.belief, obs, env, bp)
     ego_xy, ego_v = obs[0:2], obs[2:4]
     # B'_t: the planner's temporary copy with injected maneuvers; the belief itself is untouched
@@ -137,7 +140,7 @@ def _step(key, state: AIFState, obs, params: AIFParams) -> _Step:
         "maneuver": maneuver,
         **{f"efe_{k}": v for k, v in terms.items()},
     }
-    new_state = AIFState(bel, res.actions_mps2, state.step + 1, still_xy, standing_s)
+    new_state = AIFState(bel, res.actions_mps2, state.step + 1, still_xy, standing_s, noise)
     return _Step(res.actions_mps2[0], new_state, info, res, ego_xy, ego_v, bel, ped_xy, ped_weight, seen_now, expected)
 
 

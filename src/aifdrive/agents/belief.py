@@ -73,6 +73,9 @@ class BeliefParams:
     init_vel_std_mps: float = ranged(0.5, 0.0, 20.0, open_lo=True, doc="velocity std at the anchor")
     # -- sensor model (SENSOR_FIELDS): the sensor the agent is told it has, not the world's (docs/model.md, Belief)
     meas_std_m: float = ranged(0.1, 0.0, 10.0, open_lo=True, doc="position noise: R = meas_std^2 I")
+    noise_adapt_rate: float = ranged(0.2, 0.0, 2.0,
+                                     doc="step of the running median that reads the sensor's noise from the detections "
+                                         "(adapt_noise); meas_std_m is its floor. 0: the told meas_std_m only")  # fmt: skip
     p_detect: float = ranged(0.9, 0.0, 1.0, open_lo=True, doc="p_D of a pedestrian in view")
     p_detect_hidden: float = ranged(0.0, 0.0, 1.0, doc="p_D of a pedestrian in the truck's shadow")
     clutter_rate_per_step: float = ranged(0.05, 0.0, 100.0, doc="Poisson rate of false detections per step")
@@ -462,6 +465,52 @@ def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: 
     return out, CorrectionInfo(jnp.sum(reset), ess, birth_share, resampled)
 
 
+class NoiseTrack(NamedTuple):
+    """The sensor's position noise as read from the detections so far (``adapt_noise``)."""
+
+    last_xy_m: jax.Array  # (2, 2) the last two detections in view, newest first
+    n_run: jax.Array  # () consecutive steps with a detection in view, capped at 2
+    d_median_m: jax.Array  # () running median of |y_t - 2 y_t-1 + y_t-2| over such runs
+
+
+def init_noise_track() -> NoiseTrack:
+    return NoiseTrack(jnp.zeros((2, 2), jnp.float32), jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32))
+
+
+# |y_t - 2 y_t-1 + y_t-2| of a pedestrian at constant velocity is Rayleigh with scale sqrt(6) sigma (each detection's
+# noise counted once, twice and once): its median is sqrt(12 ln 2) sigma
+_MEDIAN_PER_SIGMA = math.sqrt(12.0 * math.log(2.0))
+
+
+def seen_in_view(obs, env_params: EnvParams, bparams: BeliefParams):
+    """obs (10,) carries a detection where the sensor model could see a pedestrian (() bool); one in the
+    truck's shadow is clutter to it where ``p_detect_hidden`` = 0."""
+    o = split_obs(obs)
+    in_view = scenario.visible(o.ego_xy_m, o.ped_xy_m, env_params)
+    return o.o_p & (detection_probability(in_view, bparams) > 0)
+
+
+def adapt_noise(track: NoiseTrack, obs, env_params: EnvParams, bparams: BeliefParams):
+    """Read the sensor's position noise from the detections: the running median of the second difference of
+    consecutive detections in view, a statistic that the pedestrian's (near constant) velocity leaves out
+    and a phantom moves by three steps at most (stochastic quantile tracking: the log median steps by
+    +-``noise_adapt_rate`` / 2). Returns (NoiseTrack, BeliefParams whose ``meas_std_m`` is the larger of
+    the told one and the read one)."""
+    y = split_obs(obs).ped_xy_m
+    seen = seen_in_view(obs, env_params, bparams)
+    d_m = jnp.linalg.norm(y - 2.0 * track.last_xy_m[0] + track.last_xy_m[1])
+    floor_m = _MEDIAN_PER_SIGMA * bparams.meas_std_m
+    q_m = jnp.maximum(track.d_median_m, floor_m)
+    stepped = q_m * jnp.exp(bparams.noise_adapt_rate * jnp.where(d_m > q_m, 0.5, -0.5))
+    q_m = jnp.where(seen & (track.n_run >= 2), jnp.maximum(stepped, floor_m), q_m)
+    track = NoiseTrack(
+        last_xy_m=jnp.where(seen, jnp.stack([y, track.last_xy_m[0]]), track.last_xy_m),
+        n_run=jnp.where(seen, jnp.minimum(track.n_run + 1.0, 2.0), 0.0),
+        d_median_m=q_m,
+    )
+    return track, bparams.replace(meas_std_m=jnp.maximum(bparams.meas_std_m, q_m / _MEDIAN_PER_SIGMA))
+
+
 def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefParams):
     """How long the pedestrian has been seen standing, and the onset hazard that follows (semi-Markov:
     a pedestrian who has stood in view for ``settle_s`` has settled and resumes at ``settled_hazard_per_s``).
@@ -474,8 +523,7 @@ def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefPa
     if bparams.settle_s <= 0:
         return still_xy_m, standing_s, bparams
     o = split_obs(obs)
-    in_view = scenario.visible(o.ego_xy_m, o.ped_xy_m, env_params)
-    seen = o.o_p & (detection_probability(in_view, bparams) > 0)
+    seen = seen_in_view(obs, env_params, bparams)
     radius_m = jnp.maximum(bparams.settle_radius_m, 3.0 * bparams.meas_std_m)
     near = jnp.linalg.norm(o.ped_xy_m - still_xy_m) < radius_m
     n_seen = jnp.round(standing_s / env_params.dt_s) + 1.0  # detections in the running mean still_xy_m
