@@ -19,6 +19,8 @@ depends on the ego's distance only (with the world's 25 m/s and a 2.5 m margin: 
     python benchmarks/clairvoyant.py 120                # 120 episodes per mode, margin 1 m (no collision); ~4 min
     python benchmarks/clairvoyant.py 120 --margin 2.5   # keeping 2.5 m from the footprint
     python benchmarks/clairvoyant.py 120 --compare results/reproduction/ablation/rho_h=0.3_b0=0.8/episodes.csv
+    python benchmarks/clairvoyant.py 20 --suite varied --split test   # the family's bound, the same episodes as
+                                                                      # aifdrive evaluate --suite varied --split test
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import numpy as np
 from aifdrive.agents import planner
 from aifdrive.evaluation import rollout
 from aifdrive.evaluation.spec import episode_seed, parse_set
-from aifdrive.world import scenario
+from aifdrive.world import scenario, suite
 from aifdrive.world.params import MODES, make_params
 
 KNOT_STEPS = 5
@@ -43,11 +45,11 @@ N_ITERS = 10
 PENALTY_STEPS = 1000.0
 
 
-def make_scorer(env, margin_m: float):
-    n_steps = int(env.max_steps)
+def make_scorer(n_steps: int, margin_m: float):
+    """The candidates' scores; the world is an argument, so that one compiled scorer serves every world."""
     interp = planner.knot_interpolation(n_steps, KNOT_STEPS)  # the planner's own noise interpolation
 
-    def score(knots, s0, keys):
+    def score(knots, s0, keys, env):
         """(steps to the goal or a penalty, closest footprint distance [m], passed) of one candidate."""
         actions = interp @ knots
 
@@ -65,7 +67,7 @@ def make_scorer(env, margin_m: float):
         cost = jnp.where(bad, PENALTY_STEPS + steps - 10.0 * jnp.minimum(closest, margin_m), steps)
         return cost, closest, s_f.reached_goal & ~bad
 
-    return jax.jit(jax.vmap(score, in_axes=(0, None, None)))
+    return jax.jit(jax.vmap(score, in_axes=(0, None, None, None)))
 
 
 def search(key, s0, keys, score, env):
@@ -80,7 +82,7 @@ def search(key, s0, keys, score, env):
         key, k = jax.random.split(key)
         cand = jnp.clip(mean + std * jax.random.normal(k, (N_CANDIDATES, n_knots, 2)), lo, hi)
         cand = cand.at[0].set(jnp.clip(mean, lo, hi))
-        cost, closest, ok = score(cand, s0, keys)
+        cost, closest, ok = score(cand, s0, keys, env)
         order = jnp.argsort(cost)[:N_ELITE]
         if float(cost[order[0]]) < best:
             best, best_d, best_ok = float(cost[order[0]]), float(closest[order[0]]), bool(ok[order[0]])
@@ -97,6 +99,9 @@ def main() -> None:
     ap.add_argument("--compare", default=None, help="an episodes.csv: print its pass times beside")
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--speed-max", type=float, default=10.0, help="the ego's speed cap [m/s]")
+    ap.add_argument("--suite", default=None, help="a family of world.suite: each episode in its drawn world, "
+                                                  "the modes the suite's (the five and none)")
+    ap.add_argument("--split", default="train", help="with --suite: train or test")
     ap.add_argument("world", nargs="*", help="world overrides key=value")
     args = ap.parse_args()
     theirs = {}
@@ -104,12 +109,20 @@ def main() -> None:
         for r in csv.DictReader(open(args.compare)):
             theirs[(r["mode"], int(r["episode"]))] = float(r["pass_time_s"]) if r["passed"] == "1" else np.nan
     pooled, pooled_theirs = [], []
-    for mode in args.modes.split(","):
-        env = make_params(mode, **{"ego_speed_max_mps": args.speed_max, **parse_set(args.world)})
-        score = make_scorer(env, max(args.margin, float(env.collision_dist_m)))
+    world = {"ego_speed_max_mps": args.speed_max, **parse_set(args.world)}
+    modes = suite.modes(args.suite) if args.suite and args.modes == ",".join(MODES) else args.modes.split(",")
+    first = make_params(modes[0], **world)
+    score = make_scorer(int(first.max_steps), max(args.margin, float(first.collision_dist_m)))
+    for mode in modes:
         times, other = [], []
-        for i in range(args.episodes):
+        n = args.episodes if args.suite is None else suite.n_episodes(args.suite, mode, args.episodes)
+        for i in range(n):
             seed = episode_seed(args.seed, mode, i)
+            if args.suite is None:
+                env = make_params(mode, **world)
+            else:
+                seed = suite.split_seed(seed, args.split)
+                env = suite.episode_world(args.suite, args.split, seed, mode, world)
             _, s0, _, k_loop = rollout.start(jax.random.PRNGKey(seed), env)
             keys = jax.vmap(lambda k: jax.random.split(k)[1])(jax.random.split(k_loop, int(env.max_steps)))
             steps, closest, ok = search(jax.random.PRNGKey(seed + 1), s0, keys, score, env)

@@ -105,6 +105,9 @@ CASES = [
         (["--modes", ","], "--modes"),
         (["--seed", str(2**31)], "seed"),
         (["-p", "mode=1"], "--modes"),
+        (["--suite", "nope"], "suite"),
+        (["--suite", "varied", "--split", "val"], "split"),
+        (["--suite", "varied", "-p", "occ_length_m=8"], "occ_length_m"),  # a field the suite draws
         *BATCHING, *WORLD, *AGENT,
     ]],
     *[([command, "--out", "{file}"], "out") for command in ("evaluate", "ablate", "reproduce")],

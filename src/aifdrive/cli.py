@@ -219,6 +219,17 @@ def bench(
 
 _SET_HELP = "agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"
 _WORLD_HELP = "world parameter override NAME=VALUE (repeatable): every mode's world and the agent's model of it"
+_SUITE_HELP = "a family of worlds (aifdrive.world.suite: paper, varied): every episode draws its own world"
+
+
+def _modes(text: str | None, suite: str | None) -> tuple[str, ...]:
+    """--modes, by default the five behaviour modes, and with --suite the suite's (the five and the empty road)."""
+    from aifdrive.evaluation.spec import parse_modes
+    from aifdrive.world import suite as suite_lib
+
+    if text is None:
+        return suite_lib.modes(suite) if suite is not None else parse_modes("all")
+    return parse_modes(text)
 
 
 class Batching(NamedTuple):
@@ -272,22 +283,26 @@ def _batch_command(command):
 def evaluate(
     agent: str = typer.Option("active_inference", help="agent name (aifdrive.agents.registry)"),
     episodes_per_mode: int = typer.Option(120, min=1, help="episodes of each mode (the paper: 120)"),
-    modes: str = typer.Option("all", help="all (the 5 behaviour modes) or a comma-separated list, e.g. hesitant,none"),
+    modes: Optional[str] = typer.Option(None, help="all (the 5 behaviour modes) or a comma-separated list, e.g. "
+                                                   "hesitant,none; default all, or with --suite the 5 and none"),
     seed: int = typer.Option(0, min=0, help="run seed; episode i of mode m gets a seed derived from (seed, m, i)"),
     out: Path = typer.Option(Path("runs/evaluate"), help="output folder (rerun the same command to resume)"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help=_SET_HELP),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
+    suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
+    split: str = typer.Option("train", help="with --suite: train or test (disjoint episodes; tune on train only)"),
     *,
     batching: Batching,
 ) -> None:
-    """Run N episodes of each mode; write episodes.csv, summary.json, manifest.json, table.md, table.tex."""
+    """Run N episodes of each mode; write episodes.csv, summary.json, manifest.json, table.md, table.tex (and,
+    with --suite, worlds.csv: each episode's drawn world)."""
     from aifdrive.evaluation import run as run_lib
     from aifdrive.evaluation import spec
 
     try:
         agent_spec = spec.AgentSpec.of(agent, spec.parse_set(set_))
-        cfg = spec.EvalConfig(agent_spec, spec.parse_modes(modes), episodes_per_mode, seed,
-                              _world(param, "choose the modes with --modes"))  # fmt: skip
+        cfg = spec.EvalConfig(agent_spec, _modes(modes, suite), episodes_per_mode, seed,
+                              _world(param, "choose the modes with --modes"), suite, split)  # fmt: skip
         res = run_lib.evaluate(cfg, out, **batching._asdict())
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
@@ -331,6 +346,8 @@ def reproduce(
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
     frontier: Optional[Path] = typer.Option(None, help="a frontier run folder: REPRODUCTION.md states its dominance "
                                             "comparison, and the ablation rows it already ran are taken from it"),
+    suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
+    split: str = typer.Option("train", help="with --suite: train or test (disjoint episodes; tune on train only)"),
     *,
     batching: Batching,
 ) -> None:
@@ -345,7 +362,7 @@ def reproduce(
         path = sweeps.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names,
                                 extra=spec.parse_set(set_), world=_world(param, "reproduce runs every mode"),
                                 frontier_md=comparison, reuse_from=None if frontier is None else frontier / "active_inference",
-                                **batching._asdict())  # fmt: skip
+                                suite=suite, split=split, **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     typer.echo(path.read_text().split("\n## Comparison")[0])
@@ -361,7 +378,10 @@ def robustness(
     faults: str = typer.Option("noise,miss,latency,phantom,automotive",
                                help="sensor faults, comma-separated (3 levels each; automotive: noise, miss and phantoms at once)"),
     told: bool = typer.Option(True, help="also our agent told each fault (its sensor model set to it)"),
-    modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
+    modes: Optional[str] = typer.Option(None, help="all or a comma-separated list of modes [default: all, or with "
+                                                   "--suite the 5 and none]"),
+    suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
+    split: str = typer.Option("train", help="with --suite: train or test (disjoint episodes; tune on train only)"),
     *,
     batching: Batching,
 ) -> None:
@@ -369,11 +389,11 @@ def robustness(
     levels, one fault at a time, beside the fault-free world: CR, timeouts, time to goal, PT in
     OUT/robustness.md (and .json, .csv), the figure OUT/robustness.png. Rerun to resume."""
     from aifdrive.evaluation import robustness as rob
-    from aifdrive.evaluation import spec
 
     try:
         res = rob.robustness(out, agents=_comma_list(agents), faults=_comma_list(faults), episodes_per_mode=episodes_per_mode,
-                             seed=seed, modes=spec.parse_modes(modes), told=told, **batching._asdict())  # fmt: skip
+                             seed=seed, modes=_modes(modes, suite), told=told, suite=suite, split=split,
+                             **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     from aifdrive.viz import robustness as rob_fig
@@ -390,8 +410,11 @@ def frontier(
     seed: int = typer.Option(0, min=0, help="run seed (the same episodes at every point)"),
     agents: str = typer.Option(",".join(AGENTS), help="agents, comma-separated"),
     ppo_checkpoints: Optional[str] = typer.Option(None, help="PPO-LSTM checkpoint folders, comma-separated [default: the shipped policy]"),
-    modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
+    modes: Optional[str] = typer.Option(None, help="all or a comma-separated list of modes [default: all, or with "
+                                                   "--suite the 5 and none]"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
+    suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
+    split: str = typer.Option("train", help="with --suite: train or test (disjoint episodes; tune on train only)"),
     *,
     batching: Batching,
 ) -> None:
@@ -400,12 +423,12 @@ def frontier(
     agent's Pareto front, and whether every baseline point is dominated by an active-inference point, in
     OUT/frontier.md (and .json, .csv, .png). Rerun to resume."""
     from aifdrive.evaluation import frontier as fr
-    from aifdrive.evaluation import spec
 
     try:
         res = fr.frontier(out, agents=_comma_list(agents), episodes_per_mode=episodes_per_mode, seed=seed,
-                          modes=spec.parse_modes(modes), ppo_checkpoints=_comma_list(ppo_checkpoints),
-                          world=_world(param, "choose the modes with --modes"), **batching._asdict())  # fmt: skip
+                          modes=_modes(modes, suite), ppo_checkpoints=_comma_list(ppo_checkpoints),
+                          world=_world(param, "choose the modes with --modes"), suite=suite, split=split,
+                          **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
         raise _bad_input(err) from None
     from aifdrive.viz import frontier as fr_fig

@@ -18,7 +18,8 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 
 from aifdrive.evaluation import compiles, store
-from aifdrive.evaluation.spec import AgentSpec, EvalConfig, episode_seed
+from aifdrive.evaluation.spec import AgentSpec, EvalConfig
+from aifdrive.world import suite as suite_lib
 from aifdrive.world import worlds as worlds_lib
 from aifdrive.world.params import MODE_NAMES, NONE, make_params
 
@@ -32,6 +33,8 @@ class BatchTask(NamedTuple):
     seeds: tuple[int, ...]
     batch_size: int  # padded to this
     world: tuple[tuple[str, Any], ...] = ()  # world overrides (EvalConfig.world) of every episode's world
+    suite: str | None = None  # with a family of world.suite, each episode draws its world from it
+    split: str = "train"
 
 
 _AGENTS: dict = {}  # per worker process: AgentSpec -> agent (its model of a world comes with each episode)
@@ -118,7 +121,12 @@ def run_batch(task: BatchTask) -> dict:
     agent = _AGENTS.get(spec) or _AGENTS.setdefault(spec, spec.build())
     n = len(task.seeds)
     seeds = list(task.seeds) + [task.seeds[-1]] * (task.batch_size - n)  # padding: discarded below
-    res = outcomes(agent, seeds, worlds_lib.repeat(env, task.batch_size), int(env.max_steps))
+    if task.suite is None:
+        worlds = worlds_lib.repeat(env, task.batch_size)
+    else:
+        worlds = worlds_lib.stack([suite_lib.episode_world(task.suite, task.split, s, task.mode, dict(task.world))
+                                   for s in seeds])  # fmt: skip
+    res = outcomes(agent, seeds, worlds, int(env.max_steps))
     steps = int(np.sum(res["outcomes"]["n_steps"]))
     res["outcomes"] = {k: v[:n] for k, v in res["outcomes"].items()}
     res["mean_plan_ms"] = res["wall_s"] * 1e3 / max(steps, 1)
@@ -145,9 +153,9 @@ def plan_batches(cfg: EvalConfig, done: set, batch_size: int) -> list[BatchTask]
     """The episodes not yet done, mode by mode, in batches of at most ``batch_size``."""
     tasks = []
     for mode in cfg.modes:
-        todo = [i for i in range(cfg.episodes_per_mode) if (mode, i) not in done]
+        todo = [i for i in range(cfg.n_episodes(mode)) if (mode, i) not in done]
         for s in range(0, len(todo), batch_size):
             eps = tuple(todo[s : s + batch_size])
-            seeds = tuple(episode_seed(cfg.seed, mode, i) for i in eps)
-            tasks.append(BatchTask(cfg.agent, mode, eps, seeds, batch_size, cfg.world))
+            seeds = tuple(cfg.episode_seed(mode, i) for i in eps)
+            tasks.append(BatchTask(cfg.agent, mode, eps, seeds, batch_size, cfg.world, cfg.suite, cfg.split))
     return tasks

@@ -22,6 +22,7 @@ from aifdrive.evaluation.batch import DEFAULT_BATCH
 from aifdrive.evaluation.robustness import MD_METRICS, METRIC_COLUMNS, point_metrics, points_csv, write_outputs
 from aifdrive.evaluation.spec import AgentSpec, EvalConfig, world_items
 from aifdrive.evaluation.sweeps import ablation_configs, check_points_inputs, run_points
+from aifdrive.world import suite as suite_lib
 from aifdrive.world.params import MODES, make_params
 
 # Each agent's risk knob. Active inference: the paper's 7 ablation points (rho_H at B0 = 0.8, B0 at
@@ -172,24 +173,26 @@ def frontier(out_dir: Path | str, *, agents: Sequence[str] = tuple(AGENTS), epis
              grid: Mapping[str, Sequence[Point]] | None = None, world: Mapping[str, Any] | None = None,
              batch_size: int = DEFAULT_BATCH,
              workers: int | None = None, backend: str = "local", address: str | None = None,
-             progress: bool = True) -> FrontierResult:  # fmt: skip
+             progress: bool = True, suite: str | None = None, split: str = "train") -> FrontierResult:  # fmt: skip
     """Every point of ``agents`` as an ``evaluate`` run in ``out_dir/<agent>/<label>``, then the tables.
     ``grid`` replaces an agent's points (``default_grid`` otherwise); ``world``: world overrides of every
-    point (``-p``). Raises ValueError on bad input before anything is written; rerun to resume."""
+    point (``-p``); ``suite``: each episode in a world drawn from that family (``split``). Raises ValueError on
+    bad input before anything is written; rerun to resume."""
     check_points_inputs(agents, episodes_per_mode)
     world = world_items(world)
     agents = tuple(dict.fromkeys(agents))
     grid = {a: list((grid or {}).get(a) or default_grid(a, ppo_checkpoints)) for a in agents}
     out_dir = Path(out_dir)
     cfgs = {f"{p.agent}/{p.label}": EvalConfig(AgentSpec.of(p.agent, p.overrides), tuple(modes), episodes_per_mode, seed,
-                                               world)
+                                               world, suite, split)
             for pts in grid.values() for p in pts}  # fmt: skip
     for cfg in cfgs.values():
         cfg.agent.build(cfg.world)  # a bad point fails now, not an hour in
     top = store.jsonable({"experiment": "frontier", "agents": list(agents), "modes": list(modes),
                           "episodes_per_mode": episodes_per_mode, "seed": seed,
                           "points": {a: [p._asdict() for p in pts] for a, pts in grid.items()},
-                          **({"world_overrides": dict(world)} if world else {})})  # fmt: skip
+                          **({"world_overrides": dict(world)} if world else {}),
+                          **({"suite": suite, "split": split} if suite is not None else {})})  # fmt: skip
     doc, runs, wall_s = run_points(out_dir, top, cfgs, lambda rows, complete: write_tables(out_dir, top, rows, complete),
                                    batch_size=batch_size, workers=workers, backend=backend, address=address,
                                    progress=progress)  # fmt: skip
@@ -222,7 +225,7 @@ def markdown(doc: Mapping) -> str:
     partial = not all(pt["complete"] for pt in doc["points"])
     lines = [f"## Safety-efficiency frontier{' (partial)' if partial else ''}", "",
              f"Agents {', '.join(doc['agents'])}; {doc['episodes_per_mode']} episodes per mode of "
-             f"{', '.join(doc['modes'])}, seed {doc['seed']}; the same episodes at every point.", "",
+             f"{', '.join(doc['modes'])}, seed {doc['seed']}{suite_lib.describe(doc)}; the same episodes at every point.", "",
              f"| Agent | point | front | n | {' | '.join(h for _, h in MD_METRICS)} |",
              f"|{'---|' * (4 + len(MD_METRICS))}"]  # fmt: skip
     for pt in doc["points"]:

@@ -117,3 +117,15 @@ def summarize_by_mode(rows: Sequence[Mapping], modes: Sequence[str], pooled_mode
     pool = [r for r in rows if r["mode"] in set(pooled_modes)]
     out[POOLED] = summarize(pool) if pool else None
     return out
+
+
+def summarize_by_bins(rows: Sequence[Mapping], values: Sequence[float], edges: Sequence[float]) -> list[dict]:
+    """``summarize`` of the rows whose value (one per row) falls in each bin [edges[k], edges[k+1]) (the last
+    bin closed): [{"lo", "hi", "n", **summary}], None summaries for empty bins."""
+    v = np.asarray(values, dtype=float)
+    out = []
+    for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        inside = (v >= lo) & ((v <= hi) if k == len(edges) - 2 else (v < hi))
+        sub = [r for r, i in zip(rows, inside) if i]
+        out.append({"lo": lo, "hi": hi, "n": len(sub), **(summarize(sub) if sub else {})})
+    return out

@@ -155,6 +155,18 @@ def run_table(by_mode: Mapping, modes: Sequence[str], paper: Mapping | None, tit
     return f"### {title}\n\n{md}\n{LEGEND}\n", tex
 
 
+def field_table(by_field: Mapping[str, Sequence[Mapping]]) -> str:
+    """A suite run broken down by world field (``metrics.summarize_by_bins``): a row per bin, the behaviour
+    modes' episodes pooled."""
+    out = ["| field | bin | runs | CR | timeouts | PT [s] |", "|---|---|---|---|---|---|"]
+    for name, bins in by_field.items():
+        for b in bins:
+            cr = f"{b['collision_rate']['mean']:.3f}" if b["n"] else "-"
+            pt = f"{b['pass_time_s']['mean']:.2f}" if b["n"] and b.get("pass_time_s") else "-"
+            out.append(f"| {name} | {b['lo']:g}-{b['hi']:g} | {b['n']} | {cr} | {b.get('n_timed_out', 0)} | {pt} |")
+    return "\n".join(out) + "\n"
+
+
 def baseline_table(summaries: Mapping[str, Mapping], mode: str) -> tuple[str, str]:
     """The paper's table 3 (``mode`` = "all") or an appendix-D table: a row per agent."""
     agents = [a for a in AGENTS if a in summaries]

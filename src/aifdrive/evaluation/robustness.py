@@ -28,6 +28,7 @@ from aifdrive.evaluation import metrics, report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH
 from aifdrive.evaluation.spec import AgentSpec, EvalConfig
 from aifdrive.evaluation.sweeps import check_points_inputs, run_points
+from aifdrive.world import suite as suite_lib
 from aifdrive.world.params import MODES, make_params
 
 
@@ -149,24 +150,28 @@ class RobustnessResult:
 def robustness(out_dir: Path | str, *, agents: Sequence[str] = tuple(AGENTS), faults: Sequence[str] = tuple(FAULTS),
                episodes_per_mode: int = 40, seed: int = 0, modes: Sequence[str] = MODES,
                batch_size: int = DEFAULT_BATCH, workers: int | None = None, backend: str = "local",
-               address: str | None = None, progress: bool = True, told: bool = True) -> RobustnessResult:  # fmt: skip
+               address: str | None = None, progress: bool = True, told: bool = True, suite: str | None = None,
+               split: str = "train") -> RobustnessResult:  # fmt: skip
     """Every (agent, point) as an ``evaluate`` run in ``out_dir/<agent>/<point>``, then the tables; with
-    ``told`` (and our agent among ``agents``) also ours told each fault (``TOLD``). Raises ValueError on bad
-    input before anything is written; rerun to resume."""
+    ``told`` (and our agent among ``agents``) also ours told each fault (``TOLD``); with ``suite``, each
+    episode in a world drawn from that family (``split``). Raises ValueError on bad input before anything is
+    written; rerun to resume."""
     check_inputs(agents, faults, episodes_per_mode)
     agents, faults = tuple(dict.fromkeys(agents)), tuple(dict.fromkeys(faults))
     out_dir = Path(out_dir)
-    cfgs = {f"{a}/{point_label(f, lv)}": EvalConfig(AgentSpec.of(a), tuple(modes), episodes_per_mode, seed, world)
+    cfgs = {f"{a}/{point_label(f, lv)}": EvalConfig(AgentSpec.of(a), tuple(modes), episodes_per_mode, seed, world,
+                                                    suite, split)
             for a in agents for f, lv, world in points(faults)}  # fmt: skip
     if told and "active_inference" in agents:
         cfgs.update({f"{TOLD}/{point_label(f, lv)}": EvalConfig(AgentSpec.of("active_inference", told_overrides(world)),
-                                                                tuple(modes), episodes_per_mode, seed, world)
+                                                                tuple(modes), episodes_per_mode, seed, world, suite, split)
                      for f, lv, world in points(faults)[1:]})  # fmt: skip
     for cfg in cfgs.values():
         cfg.agent.build(cfg.world)  # an agent that cannot be built fails now, not hours in
     top = store.jsonable({"experiment": "robustness", "agents": list(agents), "faults": {f: FAULTS[f]._asdict() for f in faults},
                           "told": told and "active_inference" in agents, "modes": list(modes),
-                          "episodes_per_mode": episodes_per_mode, "seed": seed})  # fmt: skip
+                          "episodes_per_mode": episodes_per_mode, "seed": seed,
+                          **({"suite": suite, "split": split} if suite is not None else {})})  # fmt: skip
     doc, runs, wall_s = run_points(out_dir, top, cfgs, lambda rows, complete: write_tables(out_dir, top, rows, complete),
                                    batch_size=batch_size, workers=workers, backend=backend, address=address,
                                    progress=progress)  # fmt: skip
@@ -224,7 +229,7 @@ def markdown(doc: Mapping) -> str:
     partial = not all(pt["complete"] for pt in doc["points"])
     lines = [f"## Robustness to sensor faults{' (partial)' if partial else ''}", "",
              f"Agents {', '.join(doc['agents'])}; {doc['episodes_per_mode']} episodes per mode of "
-             f"{', '.join(doc['modes'])}, seed {doc['seed']}; one fault at a time.", ""]  # fmt: skip
+             f"{', '.join(doc['modes'])}, seed {doc['seed']}{suite_lib.describe(doc)}; one fault at a time.", ""]  # fmt: skip
     for name, f in doc["faults"].items():
         lines += [f"### {f['label']} ({name}: `{f['param']}`, {f['unit']})", "",
                   f"| Agent | level [{f['unit']}] | n | {' | '.join(h for _, h in MD_METRICS)} |",

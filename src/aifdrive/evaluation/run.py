@@ -23,6 +23,7 @@ from aifdrive.evaluation import executor as executor_lib
 from aifdrive.evaluation import metrics, report, store
 from aifdrive.evaluation.batch import DEFAULT_BATCH, BatchTask, batch_rows, plan_batches, run_batch
 from aifdrive.evaluation.spec import SEED_RULE, EvalConfig, agent_world
+from aifdrive.world import suite as suite_lib
 from aifdrive.world.params import MODES
 
 
@@ -94,23 +95,42 @@ def write_outputs(out_dir: Path, cfg: EvalConfig, rows: Sequence[Mapping], paper
     rows = store.sort_rows(rows, cfg.modes)
     store.write_episodes_csv(out_dir, rows)
     summary = summary_doc(cfg, rows, complete)
+    if cfg.suite is not None:
+        worlds = [suite_lib.episode_world(cfg.suite, cfg.split, r["seed"], r["mode"], dict(cfg.world)) for r in rows]
+        aio.atomic_write_text(out_dir / "worlds.csv", _worlds_csv(rows, worlds, suite_lib.DRAWN[cfg.suite]))
+        ped = [(r, w) for r, w in zip(rows, worlds) if r["mode"] in MODES]
+        summary["by_field"] = {name: metrics.summarize_by_bins([r for r, _ in ped], [getattr(w, name) for _, w in ped], edges)
+                               for name, edges in suite_lib.BREAKDOWN.items()}  # fmt: skip
     aio.write_json(out_dir / "summary.json", summary)
     title = _title(cfg) + ("" if complete else " (partial)")
     md, tex = report.run_table(summary["by_mode"], cfg.modes, paper, title)
+    if "by_field" in summary:
+        md += f"\n#### By world field (behaviour modes pooled)\n\n{report.field_table(summary['by_field'])}"
     aio.atomic_write_text(out_dir / "table.md", f"{md}\nPaper values: {paper_src}.\n")
     aio.atomic_write_text(out_dir / "table.tex", tex)
     return summary
 
 
+def _worlds_csv(rows: Sequence[Mapping], worlds: Sequence, names: Sequence[str]) -> str:
+    """Each episode's drawn world: mode, episode, seed and the family's drawn fields."""
+    lines = [",".join(("mode", "episode", "seed", *names))]
+    lines += [",".join((r["mode"], str(r["episode"]), str(r["seed"]), *(f"{getattr(w, n):.6g}" for n in names)))
+              for r, w in zip(rows, worlds)]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
 def _world_record(cfg: EvalConfig) -> dict:
-    """``{"world_overrides": {...}}`` when the run has any, else nothing (the paper's world)."""
-    return {"world_overrides": dict(cfg.world)} if cfg.world else {}
+    """``{"world_overrides": {...}}`` when the run has any, ``{"suite": ..., "split": ...}`` when its episodes draw
+    their worlds from a family, else nothing (the paper's world)."""
+    return {**({"world_overrides": dict(cfg.world)} if cfg.world else {}),
+            **({"suite": cfg.suite, "split": cfg.split} if cfg.suite is not None else {})}  # fmt: skip
 
 
 def _title(cfg: EvalConfig) -> str:
     sets = ", ".join(f"{k}={v}" for k, v in cfg.agent.overrides)
     world = ", ".join(f"{k}={v}" for k, v in cfg.world)
-    return (f"{cfg.agent.name}{f' ({sets})' if sets else ''}{f', world {world}' if world else ''}, "
+    suite = f", suite {cfg.suite} ({cfg.split})" if cfg.suite is not None else ""
+    return (f"{cfg.agent.name}{f' ({sets})' if sets else ''}{f', world {world}' if world else ''}{suite}, "
             f"{cfg.episodes_per_mode} episodes per mode, seed {cfg.seed}")  # fmt: skip
 
 
@@ -132,13 +152,15 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
     cfg.agent.build(cfg.world)  # bad overrides, or a world the agent cannot drive, fail here, before anything is written
     ident = identity(cfg, cfg.agent.build())  # the agent the batches run
     paper, paper_src = report.paper_reference(cfg.agent.name, ident.get("agent_params"))
+    if cfg.suite not in (None, "paper"):
+        paper, paper_src = None, f"none (suite {cfg.suite} is not the paper's world)"
     label = label or cfg.agent.name
     t_start = time.perf_counter()
     with store.own(out_dir, "batches"):
         stored = store.check_identity(out_dir, ident, derived=("agent_params", "agent_params_digest", "world"))
         if stored is None and reuse_from is not None:
             stored = store.adopt_batches(out_dir, reuse_from, ident)
-        wanted = {(m, i) for m in cfg.modes for i in range(cfg.episodes_per_mode)}
+        wanted = {(m, i) for m in cfg.modes for i in range(cfg.n_episodes(m))}
         rows = [r for r in store.read_batches(out_dir) if (r["mode"], r["episode"]) in wanted]
         tasks = plan_batches(cfg, {(r["mode"], r["episode"]) for r in rows}, batch_size)
         prev = (stored or {}).get("execution", {})

@@ -19,6 +19,7 @@ import numbers
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Mapping, Sequence
 
+from aifdrive.world import suite as suite_lib
 from aifdrive.world.params import MODE_NAMES, MODES, EnvParams, make_params
 
 SEED_RULE = "blake2b('S/mode/i')[:4] & 0x7fffffff"
@@ -88,16 +89,23 @@ class AgentSpec:
 @dataclass(frozen=True)
 class EvalConfig:
     """One agent configuration, ``episodes_per_mode`` episodes of each of ``modes``, seeded by ``seed``,
-    in the world with the overrides ``world`` (a mapping or pairs; stored as sorted pairs)."""
+    in the world with the overrides ``world`` (a mapping or pairs; stored as sorted pairs). With ``suite`` (a
+    family of ``world.suite``) every episode draws its own world from the family, in ``split``; its seeds are
+    the split's (``suite.split_seed``) and the empty road has the family's share of episodes."""
 
     agent: AgentSpec
     modes: tuple[str, ...] = MODES
     episodes_per_mode: int = 120
     seed: int = 0
     world: tuple[tuple[str, Any], ...] = ()
+    suite: str | None = None
+    split: str = "train"
 
     def __post_init__(self):
         object.__setattr__(self, "world", world_items(self.world))
+        if self.suite is not None:
+            suite_lib.check(self.suite, self.split)
+            suite_lib.episode_world(self.suite, self.split, 0, "random", dict(self.world))  # a drawn field set: refused
         if self.episodes_per_mode < 1:
             raise ValueError(f"episodes_per_mode must be >= 1; got {self.episodes_per_mode}")
         if not 0 <= self.seed < 2**31:
@@ -107,6 +115,16 @@ class EvalConfig:
         bad = [m for m in self.modes if m not in MODE_NAMES]
         if bad:
             raise ValueError(f"unknown mode {bad[0]!r}; modes are {', '.join(MODE_NAMES)} (or all)")
+
+    def n_episodes(self, mode: str) -> int:
+        """Episodes of ``mode``: ``episodes_per_mode``, the empty road's weighed by a suite's family."""
+        return self.episodes_per_mode if self.suite is None else suite_lib.n_episodes(self.suite, mode,
+                                                                                      self.episodes_per_mode)
+
+    def episode_seed(self, mode: str, episode: int) -> int:
+        """The integer seed of an episode (``episode_seed``; in a suite, its split's ``suite.split_seed``)."""
+        seed = episode_seed(self.seed, mode, episode)
+        return seed if self.suite is None else suite_lib.split_seed(seed, self.split)
 
 
 # ---- the command line's spellings of a spec -----------------------------------------------------

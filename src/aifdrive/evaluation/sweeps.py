@@ -114,12 +114,12 @@ def run_points(out_dir: Path, top: Mapping, cfgs: Mapping[str, EvalConfig], writ
         return doc, runs, wall_s
 
 
-def _ablation_evals(episodes_per_mode, seed, modes, extra, world, factory) -> dict[str, EvalConfig]:
+def _ablation_evals(episodes_per_mode, seed, modes, extra, world, factory, suite=None, split="train") -> dict[str, EvalConfig]:
     """{run label: EvalConfig} of the ablation, every configuration's agent built (so valid) before any runs."""
     _check_extra(extra)
     world = world_items(world)
     cfgs = {label: EvalConfig(AgentSpec.of("active_inference", ov, factory), tuple(modes), episodes_per_mode,
-                              seed, world)
+                              seed, world, suite, split)
             for label, ov in ablation_configs(extra).items()}  # fmt: skip
     for cfg in cfgs.values():
         cfg.agent.build(cfg.world)
@@ -130,13 +130,15 @@ def ablate(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 0, 
            extra: Mapping[str, Any] | None = None, world: Mapping[str, Any] | None = None,
            batch_size: int = DEFAULT_BATCH, workers: int | None = None, backend: str = "local",
            address: str | None = None, progress: bool = True, executor=None,
-           factory: Callable | None = None, reuse_from: Path | str | None = None) -> SweepResult:  # fmt: skip
+           factory: Callable | None = None, reuse_from: Path | str | None = None, suite: str | None = None,
+           split: str = "train") -> SweepResult:  # fmt: skip
     """Every ablation configuration as an ``evaluate`` run in ``out_dir/<label>`` (each with the world
-    overrides ``world``), then the ablation tables (pooled and per mode) beside the paper's in
-    ``out_dir/ablation.md`` / ``.tex``. ``reuse_from``: a folder of runs by label (a frontier run's
-    ``active_inference``): a configuration it already ran is taken from it (``run.evaluate``)."""
+    overrides ``world``, and with ``suite`` each episode in a world drawn from it), then the ablation tables
+    (pooled and per mode) beside the paper's in ``out_dir/ablation.md`` / ``.tex``. ``reuse_from``: a folder of
+    runs by label (a frontier run's ``active_inference``): a configuration it already ran is taken from it
+    (``run.evaluate``)."""
     out_dir = Path(out_dir)
-    cfgs = _ablation_evals(episodes_per_mode, seed, modes, extra, world, factory)
+    cfgs = _ablation_evals(episodes_per_mode, seed, modes, extra, world, factory, suite, split)
     t0 = time.perf_counter()
     with store.own(out_dir):  # the tables' folder: one sweep at a time, nothing half-written left
         runs = run_all(cfgs, out_dir, batch_size, executor, workers, backend, address, progress, reuse_from)
@@ -150,26 +152,27 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
               world: Mapping[str, Any] | None = None, batch_size: int = DEFAULT_BATCH, workers: int | None = None,
               backend: str = "local", address: str | None = None, progress: bool = True,
               factory: Callable | None = None, frontier_md: str | None = None,
-              reuse_from: Path | str | None = None) -> Path:  # fmt: skip
+              reuse_from: Path | str | None = None, suite: str | None = None, split: str = "train") -> Path:  # fmt: skip
     """The baseline table (``agents``), the ablation tables and the per-mode tables, ending in
     ``out_dir/REPRODUCTION.md``. ``extra`` overrides go to every active-inference configuration, the world
     overrides ``world`` to every run; "ours" in the baseline table is the ablation's rho_H = 0.3, B0 = 0.8
     run (run once). ``frontier_md``: a frontier run's dominance statement (``frontier.comparison_md``), for
     REPRODUCTION.md. ``reuse_from``: as ``ablate``'s (the ablation rows a frontier run already ran are not
-    run again). Rerun to resume."""
+    run again). ``suite``, ``split``: every run's episodes draw their worlds from that family. Rerun to resume."""
     world = world_items(world)  # refused naming the parameter, before anything is written
-    _ablation_evals(episodes_per_mode, seed, MODES, extra, world, factory)  # so is every ablation row
+    _ablation_evals(episodes_per_mode, seed, MODES, extra, world, factory, suite, split)  # so is every ablation row
     unknown = [a for a in agents if a not in AGENTS]
     if unknown:
         raise ValueError(f"unknown agent {unknown[0]!r}; agents are {', '.join(AGENTS)}")
     out_dir = Path(out_dir)
-    others = {a: EvalConfig(AgentSpec.of(a, None, factory), MODES, episodes_per_mode, seed, world)
+    others = {a: EvalConfig(AgentSpec.of(a, None, factory), MODES, episodes_per_mode, seed, world, suite, split)
               for a in agents if a != "active_inference"}  # fmt: skip
     for cfg in others.values():
         cfg.agent.build(cfg.world)  # an agent that cannot be built fails now, not after hours of ablation
     top = store.jsonable({"episodes_per_mode": episodes_per_mode, "seed": seed, "agents": list(agents),
                           "extra": dict(extra or {}),
-                          **({"world_overrides": dict(world)} if world else {})})  # fmt: skip
+                          **({"world_overrides": dict(world)} if world else {}),
+                          **({"suite": suite, "split": split} if suite is not None else {})})  # fmt: skip
     with store.own(out_dir):  # held to the end: REPRODUCTION.md and the tables are written here too
         stored = store.check_identity(out_dir, top)
         store.write_manifest(out_dir, {"config": top, "created": (stored or {}).get("created", now()), **aio.run_metadata()})
@@ -178,7 +181,7 @@ def reproduce(out_dir: Path | str, *, episodes_per_mode: int = 120, seed: int = 
         try:
             abl = ablate(out_dir / "ablation", episodes_per_mode=episodes_per_mode, seed=seed, extra=extra, world=world,
                          batch_size=batch_size, progress=progress, executor=ex, factory=factory,
-                         reuse_from=reuse_from)  # fmt: skip
+                         reuse_from=reuse_from, suite=suite, split=split)  # fmt: skip
             base_runs = run_all(others, out_dir / "baseline", batch_size, ex, None, backend, address, progress)
         finally:
             ex.close()
