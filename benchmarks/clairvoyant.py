@@ -117,11 +117,11 @@ def main() -> None:
         times, other = [], []
         n = args.episodes if args.suite is None else suite.n_episodes(args.suite, mode, args.episodes)
         for i in range(n):
-            seed = episode_seed(args.seed, mode, i)
             if args.suite is None:
+                seed = episode_seed(args.seed, mode, i)
                 env = make_params(mode, **world)
-            else:
-                seed = suite.split_seed(seed, args.split)
+            else:  # the seeds of aifdrive evaluate --suite (spec.EvalConfig.episode_seed)
+                seed = suite.split_seed(episode_seed(args.seed, f"{args.suite}:{mode}", i), args.split)
                 env = suite.episode_world(args.suite, args.split, seed, mode, world)
             _, s0, _, k_loop = rollout.start(jax.random.PRNGKey(seed), env)
             keys = jax.vmap(lambda k: jax.random.split(k)[1])(jax.random.split(k_loop, int(env.max_steps)))

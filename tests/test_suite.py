@@ -26,11 +26,17 @@ def test_the_paper_family_is_the_papers_world_exactly():
         assert suite.episode_world("paper", "test", 12345, mode) == make_params(mode)
 
 
-def test_train_and_test_never_share_an_episode_seed():
+def test_train_and_test_never_share_an_episode_seed_nor_one_of_a_plain_run():
     seeds = np.arange(1000) * 7919
     train = {suite.split_seed(s, "train") for s in seeds}
     test = {suite.split_seed(s, "test") for s in seeds}
     assert not train & test and all(s % 2 == 0 for s in train) and all(s % 2 == 1 for s in test)
+    plain = EvalConfig(AgentSpec.of("rule_based"))
+    runs = {split: EvalConfig(AgentSpec.of("rule_based"), suite="paper", split=split) for split in suite.SPLITS}
+    for mode in MODES:
+        ours = {plain.episode_seed(mode, i) for i in range(500)}
+        tr, te = ({c.episode_seed(mode, i) for i in range(500)} for c in runs.values())
+        assert not (ours & tr) and not (ours & te) and not (tr & te)
 
 
 def test_train_never_draws_the_held_out_part_of_a_range_and_test_does():

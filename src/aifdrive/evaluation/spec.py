@@ -122,9 +122,12 @@ class EvalConfig:
                                                                                       self.episodes_per_mode)
 
     def episode_seed(self, mode: str, episode: int) -> int:
-        """The integer seed of an episode (``episode_seed``; in a suite, its split's ``suite.split_seed``)."""
-        seed = episode_seed(self.seed, mode, episode)
-        return seed if self.suite is None else suite_lib.split_seed(seed, self.split)
+        """The integer seed of an episode: ``episode_seed``; in a suite, that of the mode named
+        "<suite>:<mode>", made its split's (``suite.split_seed``), so that no suite episode is one of the
+        plain runs' and train and test never share one."""
+        if self.suite is None:
+            return episode_seed(self.seed, mode, episode)
+        return suite_lib.split_seed(episode_seed(self.seed, f"{self.suite}:{mode}", episode), self.split)
 
 
 # ---- the command line's spellings of a spec -----------------------------------------------------

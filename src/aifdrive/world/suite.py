@@ -2,7 +2,7 @@
 episode draws a world of its own, with a train and a test split.
 
     world = episode_world("varied", "test", seed=1234, mode="hesitant")   # one episode's world
-    seed = split_seed(episode_seed(0, "hesitant", 7), "test")             # its integer seed
+    seed = split_seed(episode_seed(0, "varied:hesitant", 7), "test")      # its integer seed
 
 Families:
 - ``paper``: the paper's world, exactly (appendix B); its splits differ in their seeds only.
@@ -11,7 +11,8 @@ Families:
   which the test split draws as well: test asks for the worlds that train saw and for some it did not.
 
 Splits. An episode's integer seed is even in train and odd in test (``split_seed``), so the two never share an
-episode; its world is drawn from a generator seeded by that seed and the family's name, so it does not depend
+episode; it comes from its own stream (``evaluation.spec.EvalConfig.episode_seed``), so no suite episode is
+one of a plain run's, and tuning on a suite's train split leaves the plain runs unseen; its world is drawn from a generator seeded by that seed and the family's name, so it does not depend
 on the batch it runs in. The empty road (mode ``none``) is a mode of the suite like the five behaviours;
 ``varied`` gives it ``EMPTY_WEIGHT`` times a behaviour mode's episodes: a third of all its episodes, as most
 parked trucks hide nobody.
