@@ -85,6 +85,8 @@ CASES = [
         (["--agent", "ppo_lstm", "--b0", "0.5"], "--b0"),  # an option the agent does not have
         (["--rho-h", "0.5", "--set", "rho_h=0.4"], "rho_h"),  # one parameter given twice
         (["--set", "bogus=1"], "bogus"),
+        (["--suite", "nope"], "suite"),
+        (["--suite", "varied", "--split", "test", "--seed", "2"], "--seed"),  # an even seed is train's
         *WORLD,
     ]],
     (["run", "--out", "{file}"], "out"),

@@ -93,3 +93,19 @@ def test_a_planner_without_a_belief_shows_its_plan_its_track_and_its_cap():
     o = animation.agent_overlay(None, {**info, "ped_tracked": False, "speed_cap_mps": animation.NO_CAP_MPS}, None)
     assert o.particles_xy is None and o.caption is None  # nothing seen, no rule (the reactive agent)
     assert animation.agent_overlay(None, {"action_norm": np.zeros(2), "lstm_h": np.zeros(4)}, None) is None  # PPO
+
+
+def test_run_replays_a_suite_episode_in_the_world_it_drew(tmp_path):
+    from aifdrive.world import suite
+
+    out = tmp_path / "suite"
+    args = ["run", "--agent", "rule_based", "--suite", "varied", "--split", "test", "--mode", "none", "--seed", "7",
+            "-p", "max_steps=6", *TINY["rule_based"], "--no-gif", "--no-page", "--out", str(out)]  # fmt: skip
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((out / "config.json").read_text())
+    drawn = suite.episode_world("varied", "test", 7, "none", {"max_steps": 6})
+    assert cfg["suite"] == "varied" and cfg["split"] == "test"
+    assert cfg["world"]["occ_length_m"] == pytest.approx(drawn.occ_length_m) != 10.0
+    rows = trace.read_trace_csv(out / "trace.csv")
+    assert rows[0]["ego_vx_mps"] == pytest.approx(drawn.ego_vx0_mps, abs=1e-5)  # the drawn start speed

@@ -115,6 +115,9 @@ def run(
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help="world parameter override NAME=VALUE (repeatable)"),
     gif: bool = typer.Option(True, help="write episode.gif (with the agent's particles, plan, B_t gauge where it has them)"),
     page: bool = typer.Option(True, help="write episode.html, the step-by-step page (aifdrive view)"),
+    suite: Optional[str] = typer.Option(None, help="a family of worlds (aifdrive.world.suite): the world that episode "
+                                                   "--seed of the suite drew (a suite run's seed column replays it)"),
+    split: str = typer.Option("train", help="with --suite: the split of --seed (train: even seeds, test: odd)"),
 ) -> None:
     """Run one episode of an agent: print the outcome, write trace.csv, agent_info.npz, config.json,
     episode.png (trajectory, speed, B_t(z_p) or the actions), episode.gif and episode.html (the page that
@@ -130,17 +133,21 @@ def run(
             raise ValueError(f"--agent must be one of {', '.join(AGENTS)}; got {agent!r}")
         overrides = _world(param, "set it with --mode")
         env, seed = sim.check_inputs(mode.value, seed, out, overrides)
+        model_env = env  # what the agent is built for; an episode shows it its own world's geometry, as in a batch
+        if suite is not None:
+            env = _suite_world(suite, split, seed, mode.value, overrides)
         extra = spec.parse_set(set_)
         options = [(o, k, v) for o, k, v in (("--rho-h", "rho_h", rho_h), ("--b0", "b0", b0),
                    ("--particles", "n_particles", particles), ("--policies", "n_policies", policies)) if v is not None]  # fmt: skip
         if policies is not None and "n_elites" not in extra:  # elites: a tenth of the policies, as by default
             options.append(("--policies", "n_elites", max(1, policies // 10)))
-        agent_ = single.make_agent(agent, env, options, extra)
+        agent_ = single.make_agent(agent, model_env, options, extra)
     except (ValueError, FileNotFoundError) as err:  # FileNotFoundError: --set checkpoint_dir=... of ppo_lstm
         raise _bad_input(err) from None
     rec = single.run_episode(agent_, env, seed, explain=page)
     params, digest = run_lib.params_record(agent_)
     config = {"agent": agent_.name, "mode": mode.value, "seed": seed,
+              **({"suite": suite, "split": split} if suite is not None else {}),
               "overrides": {k: v for _, k, v in options} | extra,
               **({"agent_params": params} if params is not None else {"agent_params_digest": digest})}  # fmt: skip
     s = single.write_episode(rec, env, out, config)
@@ -220,6 +227,17 @@ def bench(
 _SET_HELP = "agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"
 _WORLD_HELP = "world parameter override NAME=VALUE (repeatable): every mode's world and the agent's model of it"
 _SUITE_HELP = "a family of worlds (aifdrive.world.suite: paper, varied): every episode draws its own world"
+
+
+def _suite_world(suite: str, split: str, seed: int, mode: str, overrides: dict):
+    """The world that episode ``seed`` of ``suite`` drew; ValueError when the seed is not one of ``split``'s."""
+    from aifdrive.world import suite as suite_lib
+
+    world = suite_lib.episode_world(suite, split, seed, mode, overrides)  # refuses a bad suite, split or override
+    if suite_lib.split_seed(seed, split) != seed:
+        raise ValueError(f"--seed {seed} is not a seed of the {split} split ({'even' if split == 'train' else 'odd'} "
+                         "seeds); take one from a suite run's episodes.csv")  # fmt: skip
+    return world
 
 
 def _modes(text: str | None, suite: str | None) -> tuple[str, ...]:
