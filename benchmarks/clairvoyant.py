@@ -34,7 +34,7 @@ import numpy as np
 
 from aifdrive.agents import planner
 from aifdrive.evaluation import rollout
-from aifdrive.evaluation.spec import episode_seed, parse_set
+from aifdrive.evaluation.spec import episode_seed, parse_set, suite_episode_seed
 from aifdrive.world import scenario, suite
 from aifdrive.world.params import MODES, make_params
 
@@ -120,8 +120,8 @@ def main() -> None:
             if args.suite is None:
                 seed = episode_seed(args.seed, mode, i)
                 env = make_params(mode, **world)
-            else:  # the seeds of aifdrive evaluate --suite (spec.EvalConfig.episode_seed)
-                seed = suite.split_seed(episode_seed(args.seed, f"{args.suite}:{mode}", i), args.split)
+            else:  # the seeds of aifdrive evaluate --suite
+                seed = suite_episode_seed(args.seed, args.suite, args.split, mode, i)
                 env = suite.episode_world(args.suite, args.split, seed, mode, world)
             _, s0, _, k_loop = rollout.start(jax.random.PRNGKey(seed), env)
             keys = jax.vmap(lambda k: jax.random.split(k)[1])(jax.random.split(k_loop, int(env.max_steps)))

@@ -227,6 +227,8 @@ def bench(
 _SET_HELP = "agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"
 _WORLD_HELP = "world parameter override NAME=VALUE (repeatable): every mode's world and the agent's model of it"
 _SUITE_HELP = "a family of worlds (aifdrive.world.suite: paper, varied): every episode draws its own world"
+_SPLIT_HELP = "with --suite: train or test (disjoint episodes; tune on train only)"
+_MODES_HELP = "all or a comma-separated list of modes [default: all, or with --suite the 5 and none]"
 
 
 def _suite_world(suite: str, split: str, seed: int, mode: str, overrides: dict):
@@ -308,7 +310,7 @@ def evaluate(
     set_: Optional[List[str]] = typer.Option(None, "--set", help=_SET_HELP),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
     suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
-    split: str = typer.Option("train", help="with --suite: train or test (disjoint episodes; tune on train only)"),
+    split: str = typer.Option("train", help=_SPLIT_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -365,7 +367,7 @@ def reproduce(
     frontier: Optional[Path] = typer.Option(None, help="a frontier run folder: REPRODUCTION.md states its dominance "
                                             "comparison, and the ablation rows it already ran are taken from it"),
     suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
-    split: str = typer.Option("train", help="with --suite: train or test (disjoint episodes; tune on train only)"),
+    split: str = typer.Option("train", help=_SPLIT_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -396,10 +398,9 @@ def robustness(
     faults: str = typer.Option("noise,miss,latency,phantom,automotive",
                                help="sensor faults, comma-separated (3 levels each; automotive: noise, miss and phantoms at once)"),
     told: bool = typer.Option(True, help="also our agent told each fault (its sensor model set to it)"),
-    modes: Optional[str] = typer.Option(None, help="all or a comma-separated list of modes [default: all, or with "
-                                                   "--suite the 5 and none]"),
+    modes: Optional[str] = typer.Option(None, help=_MODES_HELP),
     suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
-    split: str = typer.Option("train", help="with --suite: train or test (disjoint episodes; tune on train only)"),
+    split: str = typer.Option("train", help=_SPLIT_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -428,11 +429,10 @@ def frontier(
     seed: int = typer.Option(0, min=0, help="run seed (the same episodes at every point)"),
     agents: str = typer.Option(",".join(AGENTS), help="agents, comma-separated"),
     ppo_checkpoints: Optional[str] = typer.Option(None, help="PPO-LSTM checkpoint folders, comma-separated [default: the shipped policy]"),
-    modes: Optional[str] = typer.Option(None, help="all or a comma-separated list of modes [default: all, or with "
-                                                   "--suite the 5 and none]"),
+    modes: Optional[str] = typer.Option(None, help=_MODES_HELP),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
     suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
-    split: str = typer.Option("train", help="with --suite: train or test (disjoint episodes; tune on train only)"),
+    split: str = typer.Option("train", help=_SPLIT_HELP),
     *,
     batching: Batching,
 ) -> None:

@@ -517,9 +517,9 @@ def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefPa
     Standing = detected within ``settle_radius_m``, or the sensor model's 3 ``meas_std_m`` if wider, of the
     mean of the detections since the current standing began; a detection elsewhere in view starts a new
     standing. A step without a detection in view (a miss, or a detection from the truck's shadow, which the
-    sensor model calls clutter where ``p_detect_hidden`` = 0) leaves the count as it is. still_xy_m (2,), standing_s () the previous step's; obs (10,). Returns (still_xy_m,
-    standing_s, BeliefParams with the hazard to use); with ``settle_s`` = 0 nothing is tracked and the
-    hazard stays ``hazard_per_s``."""
+    sensor model calls clutter where ``p_detect_hidden`` = 0) leaves the count as it is. still_xy_m (2,),
+    standing_s () the previous step's; obs (10,). Returns (still_xy_m, standing_s, BeliefParams with the
+    hazard to use); with ``settle_s`` = 0 nothing is tracked and the hazard stays ``hazard_per_s``."""
     if bparams.settle_s <= 0:
         return still_xy_m, standing_s, bparams
     o = split_obs(obs)

@@ -10,7 +10,6 @@ batch file run, and the files end as those of an uninterrupted run but for how i
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import time
 from dataclasses import dataclass, field
@@ -97,7 +96,7 @@ def write_outputs(out_dir: Path, cfg: EvalConfig, rows: Sequence[Mapping], paper
     store.write_episodes_csv(out_dir, rows)
     summary = summary_doc(cfg, rows, complete)
     if cfg.suite is not None:
-        worlds = [_drawn_world(cfg.suite, cfg.split, r["seed"], r["mode"], cfg.world) for r in rows]
+        worlds = [suite_lib.episode_world(cfg.suite, cfg.split, r["seed"], r["mode"], cfg.world) for r in rows]
         aio.atomic_write_text(out_dir / "worlds.csv", _worlds_csv(rows, worlds, suite_lib.DRAWN[cfg.suite]))
         ped = [(r, w) for r, w in zip(rows, worlds) if r["mode"] in MODES]
         summary["by_field"] = {name: metrics.summarize_by_bins([r for r, _ in ped], [getattr(w, name) for _, w in ped], edges)
@@ -110,12 +109,6 @@ def write_outputs(out_dir: Path, cfg: EvalConfig, rows: Sequence[Mapping], paper
     aio.atomic_write_text(out_dir / "table.md", f"{md}\nPaper values: {paper_src}.\n")
     aio.atomic_write_text(out_dir / "table.tex", tex)
     return summary
-
-
-@functools.lru_cache(maxsize=100_000)
-def _drawn_world(suite: str, split: str, seed: int, mode: str, world: tuple):
-    """``suite.episode_world``, kept: the outputs are rewritten after every batch, from every row so far."""
-    return suite_lib.episode_world(suite, split, seed, mode, dict(world))
 
 
 def _worlds_csv(rows: Sequence[Mapping], worlds: Sequence, names: Sequence[str]) -> str:

@@ -31,6 +31,13 @@ def episode_seed(seed: int, mode: str, episode: int) -> int:
     return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
 
 
+def suite_episode_seed(seed: int, suite: str, split: str, mode: str, episode: int) -> int:
+    """The integer seed of an episode of a suite run: ``episode_seed`` of the mode named "<suite>:<mode>", made
+    its split's (``suite.split_seed``), so that no suite episode is one of the plain runs' and train and test
+    never share one."""
+    return suite_lib.split_seed(episode_seed(seed, f"{suite}:{mode}", episode), split)
+
+
 def agent_world(world: Sequence[tuple[str, Any]] = ()):
     """The world the agent models: mode ``random``, with the world overrides ``world``."""
     return make_params("random", **dict(world))
@@ -122,12 +129,10 @@ class EvalConfig:
                                                                                       self.episodes_per_mode)
 
     def episode_seed(self, mode: str, episode: int) -> int:
-        """The integer seed of an episode: ``episode_seed``; in a suite, that of the mode named
-        "<suite>:<mode>", made its split's (``suite.split_seed``), so that no suite episode is one of the
-        plain runs' and train and test never share one."""
+        """The integer seed of an episode: ``episode_seed``, or in a suite ``suite_episode_seed``."""
         if self.suite is None:
             return episode_seed(self.seed, mode, episode)
-        return suite_lib.split_seed(episode_seed(self.seed, f"{self.suite}:{mode}", episode), self.split)
+        return suite_episode_seed(self.seed, self.suite, self.split, mode, episode)
 
 
 # ---- the command line's spellings of a spec -----------------------------------------------------

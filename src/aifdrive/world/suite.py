@@ -20,6 +20,7 @@ parked trucks hide nobody.
 
 from __future__ import annotations
 
+import functools
 import zlib
 from typing import Callable, Mapping, NamedTuple
 
@@ -151,12 +152,17 @@ def n_episodes(suite: str, mode: str, episodes_per_mode: int) -> int:
 def episode_world(suite: str, split: str, seed: int, mode: str, world: Mapping | None = None) -> EnvParams:
     """The world of the episode with integer seed ``seed`` (its ``split_seed``) and ``mode``: the paper's world
     with the fixed overrides ``world``, then the family's draw (seeded by ``seed`` and the family's name).
-    ValueError when ``world`` fixes a field that the family draws."""
+    ValueError when ``world`` fixes a field that the family draws. Kept once drawn (``EnvParams`` is frozen): a
+    run's outputs ask again for every episode's world after each batch."""
+    return _episode_world(suite, split, int(seed), mode, tuple(sorted(dict(world or {}).items())))
+
+
+@functools.lru_cache(maxsize=100_000)
+def _episode_world(suite: str, split: str, seed: int, mode: str, fixed: tuple) -> EnvParams:
     check(suite, split)
-    fixed = dict(world or {})
-    clash = sorted(set(fixed) & set(DRAWN[suite]))
+    clash = sorted(set(dict(fixed)) & set(DRAWN[suite]))
     if clash:
         raise ValueError(f"world parameter {clash[0]} is drawn by suite {suite!r}; do not also set it")
-    base = make_params(mode, **fixed)
-    rng = np.random.default_rng([int(seed), zlib.crc32(suite.encode())])
+    base = make_params(mode, **dict(fixed))
+    rng = np.random.default_rng([seed, zlib.crc32(suite.encode())])
     return base.replace(**FAMILIES[suite].overrides(rng, split, base))
