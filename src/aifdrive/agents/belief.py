@@ -73,7 +73,7 @@ class BeliefParams:
     init_vel_std_mps: float = ranged(0.5, 0.0, 20.0, open_lo=True, doc="velocity std at the anchor")
     # -- sensor model (SENSOR_FIELDS): the sensor the agent is told it has, not the world's (docs/model.md, Belief)
     meas_std_m: float = ranged(0.1, 0.0, 10.0, open_lo=True, doc="position noise: R = meas_std^2 I")
-    noise_adapt_rate: float = ranged(0.2, 0.0, 2.0,
+    noise_adapt_rate: float = ranged(0.4, 0.0, 2.0,
                                      doc="step of the running median that reads the sensor's noise from the detections "
                                          "(adapt_noise); meas_std_m is its floor. 0: the told meas_std_m only")  # fmt: skip
     p_detect: float = ranged(0.9, 0.0, 1.0, open_lo=True, doc="p_D of a pedestrian in view")
