@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from aifdrive.agents.active_inference import make_params
 from aifdrive.agents.ppo_lstm import DEFAULT_CHECKPOINT_DIR, checkpoint_path
 from aifdrive.evaluation import frontier as fr
 from aifdrive.evaluation import store
@@ -49,9 +50,14 @@ def test_dominance_within_one_standard_error_and_the_time_slack():
 
 def test_the_active_inference_grid_holds_the_papers_seven_points():
     pts = fr.default_grid("active_inference")
-    got = {(p.knobs["rho_h"], p.knobs["b0"]) for p in pts}
+    knobs = [p.knobs for p in pts]
+    got = {(k["rho_h"], k["b0"]) for k in knobs if "rho_h" in k}
     paper = {(r, 0.8) for r in (0.0, 0.1, 0.3, 0.8)} | {(0.3, b) for b in (0.0, 0.2, 0.4, 0.8)}
-    assert len(pts) >= 9 and paper <= got and len(got) == len(pts)
+    speeds = [k["desired_speed_mps"] for k in knobs if "desired_speed_mps" in k]
+    assert paper <= got and len(got) + len(speeds) == len(pts) >= 9
+    # the desired-speed sweep brackets the shipped speed, which is the default point (rho_H 0.3, B0 0.8)
+    shipped = make_params().prefs.desired_speed_mps
+    assert min(speeds) < shipped < max(speeds) and shipped not in speeds
     assert len(fr.default_grid("rule_based")) >= 5 and len(fr.default_grid("reactive")) >= 3
     ppo = fr.default_grid("ppo_lstm")  # the shipped policy first, then the committed knob policies
     assert [p.label for p in ppo] == ["collision_log_prob=-100", "collision_log_prob=-10", "collision_log_prob=-30"]

@@ -27,9 +27,12 @@ from aifdrive.world.params import MODES, make_params
 
 # Each agent's risk knob. Active inference: the paper's 7 ablation points (rho_H at B0 = 0.8, B0 at
 # rho_H = 0.3), plus rho_H 0 and 0.8 at B0 0.4, the corners the two one-at-a-time sweeps leave out.
+# and the agent's desired speed at the default rho_H and B0 (the shipped 12 m/s is the default point), the
+# efficiency knob a user turns first: does a faster drive reach the fast baselines' points?
 # Rule-based: its zone speed over the issue's 3..11 m/s (the shipped 5 and the paper's ~9 among them).
 # Reactive: its soft collision margin, around the shared default of 1 m.
 AIF_EXTRA = ((0.0, 0.4), (0.8, 0.4))
+DESIRED_SPEEDS_MPS = (10.0, 14.0, 16.0, 20.0)
 ZONE_SPEEDS_MPS = (3.0, 5.0, 7.0, 9.0, 11.0)
 SAFETY_MARGINS_M = (0.5, 1.0, 2.0, 3.0)
 TTG_TOL_S = 0.1  # the dominance statement's slack in time to goal
@@ -71,6 +74,7 @@ def default_grid(agent: str, ppo_checkpoints: Sequence[str | Path] = ()) -> list
         cfgs = ablation_configs()  # the ablation's rows, minus the reset-off one: not a risk knob
         cfgs = {k: v for k, v in cfgs.items() if v.get("use_conditional_reset", True)}
         cfgs.update({f"rho_h={r:g}_b0={b:g}": {"rho_h": r, "b0": b} for r, b in AIF_EXTRA})
+        cfgs.update({f"desired_speed_mps={v:g}": {"desired_speed_mps": v} for v in DESIRED_SPEEDS_MPS})
         return [Point(agent, k, dict(v), dict(v)) for k, v in cfgs.items()]
     if agent == "rule_based":
         return [Point(agent, f"zone_speed_mps={v:g}", {"zone_speed_mps": v}, {"zone_speed_mps": v}) for v in ZONE_SPEEDS_MPS]
