@@ -506,19 +506,28 @@ def _read_noise(noise_std_m, n_steps, bparams=BP, phantom_at=None, seed=0):
         track, bp = bl.adapt_noise(track, _obs(ego, seen=True, ped_xy=y), env, bparams)
         return track, bp.meas_std_m
 
-    _, read = jax.lax.scan(body, bl.init_noise_track(), jnp.asarray(det, jnp.float32))
+    _, read = jax.lax.scan(body, bl.init_noise_track(bparams), jnp.asarray(det, jnp.float32))
     return np.asarray(read)
 
 
 def test_the_read_noise_finds_the_sensors_noise_and_stays_at_the_told_one_on_a_clean_sensor():
     read = _read_noise(0.4, 60)
-    assert 0.3 < np.median(read[30:]) < 0.5  # 2 s of detections reach it from the told 0.1 m
+    assert 0.3 < np.median(read[12:]) < 0.5  # a window of detections (1 s) reaches it from the told 0.1 m
     assert np.all(_read_noise(0.0, 60) == BP.meas_std_m)  # the told noise is the floor, exactly
-    assert np.all(_read_noise(0.4, 60, BP.replace(noise_adapt_rate=0.0)) == BP.meas_std_m)  # off: told only
+    assert np.all(_read_noise(0.4, 60, BP.replace(noise_window=0)) == BP.meas_std_m)  # off: told only
 
 
-def test_one_phantom_moves_the_read_noise_by_three_steps_at_most():
-    """A phantom enters three second differences: the median steps up three times (x e^0.15), no more."""
-    read = _read_noise(0.02, 40, phantom_at=20)
-    assert read[19] == BP.meas_std_m and read[22] > read[21] > read[20] > BP.meas_std_m
-    assert read.max() <= BP.meas_std_m * np.exp(1.5 * BP.noise_adapt_rate) * 1.0001
+def test_one_phantom_leaves_the_read_noise_where_it_was():
+    """A phantom 8 m off enters three second differences, each beyond the validation gate: whether it comes
+    at the first sightings or later, the read noise does not move."""
+    for at in (3, 20):
+        assert np.all(_read_noise(0.02, 40, phantom_at=at) == BP.meas_std_m)
+    read = _read_noise(0.4, 60, phantom_at=30)
+    assert np.allclose(read[:30], _read_noise(0.4, 30)) and 0.3 < np.median(read[30:]) < 0.5
+
+
+def test_the_window_median_counts_only_filled_slots():
+    inf = np.inf
+    med = lambda v: float(bl.window_median(jnp.asarray(v, jnp.float32)))
+    assert med([inf, inf, inf]) == inf and med([2.0, inf, inf]) == 2.0
+    assert med([3.0, 1.0, inf, inf]) == 2.0 and med([5.0, 1.0, 3.0, inf]) == 3.0

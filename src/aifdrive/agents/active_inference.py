@@ -74,7 +74,7 @@ OPEN_LOOP = dict(observation_aware=False, settle_s=0.0, lateral_primitive_share=
                  surge_until_settled=False, ahead_absorbing=True, lane_free_ahead_m=0.0, settled_rollout_factor=1.0,
                  standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25, ped_term_stride=4,
                  epistemic_stride=8, reverse_max_speed_mps=0.0, runner_speed_mps=0.0, returner_speed_mps=0.0,
-                 meas_std_m=0.2, noise_adapt_rate=0.0, desired_speed_mps=10.0, collision_log_prob=-100.0)  # fmt: skip
+                 meas_std_m=0.2, noise_window=0, desired_speed_mps=10.0, collision_log_prob=-100.0)  # fmt: skip
 
 
 class AIFState(NamedTuple):
@@ -93,7 +93,7 @@ def init(key, params: AIFParams) -> AIFState:
         step=jnp.array(0, jnp.int32),
         still_xy_m=jnp.zeros(2, jnp.float32),
         standing_s=jnp.zeros((), jnp.float32),
-        noise=belief_lib.init_noise_track(),
+        noise=belief_lib.init_noise_track(params.belief),
     )
 
 

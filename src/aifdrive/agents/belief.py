@@ -73,9 +73,9 @@ class BeliefParams:
     init_vel_std_mps: float = ranged(0.5, 0.0, 20.0, open_lo=True, doc="velocity std at the anchor")
     # -- sensor model (SENSOR_FIELDS): the sensor the agent is told it has, not the world's (docs/model.md, Belief)
     meas_std_m: float = ranged(0.1, 0.0, 10.0, open_lo=True, doc="position noise: R = meas_std^2 I")
-    noise_adapt_rate: float = ranged(0.4, 0.0, 2.0,
-                                     doc="step of the running median that reads the sensor's noise from the detections "
-                                         "(adapt_noise); meas_std_m is its floor. 0: the told meas_std_m only")  # fmt: skip
+    noise_window: int = ranged(20, 0, 1000, static=True,
+                               doc="the sensor's noise is read from the median of the last this many second differences "
+                                   "of the detections (adapt_noise); meas_std_m is its floor. 0: the told meas_std_m only")  # fmt: skip
     p_detect: float = ranged(0.9, 0.0, 1.0, open_lo=True, doc="p_D of a pedestrian in view")
     p_detect_hidden: float = ranged(0.0, 0.0, 1.0, doc="p_D of a pedestrian in the truck's shadow")
     clutter_rate_per_step: float = ranged(0.05, 0.0, 100.0, doc="Poisson rate of false detections per step")
@@ -470,11 +470,12 @@ class NoiseTrack(NamedTuple):
 
     last_xy_m: jax.Array  # (2, 2) the last two detections in view, newest first
     n_run: jax.Array  # () consecutive steps with a detection in view, capped at 2
-    d_median_m: jax.Array  # () running median of |y_t - 2 y_t-1 + y_t-2| over such runs
+    d_window_m: jax.Array  # (W,) the last W values of |y_t - 2 y_t-1 + y_t-2| over such runs, newest first; inf: none yet
 
 
-def init_noise_track() -> NoiseTrack:
-    return NoiseTrack(jnp.zeros((2, 2), jnp.float32), jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32))
+def init_noise_track(bparams: BeliefParams) -> NoiseTrack:
+    return NoiseTrack(jnp.zeros((2, 2), jnp.float32), jnp.zeros((), jnp.float32),
+                      jnp.full((bparams.noise_window,), jnp.inf, jnp.float32))  # fmt: skip
 
 
 # |y_t - 2 y_t-1 + y_t-2| of a pedestrian at constant velocity is Rayleigh with scale sqrt(6) sigma (each detection's
@@ -490,25 +491,38 @@ def seen_in_view(obs, env_params: EnvParams, bparams: BeliefParams):
     return o.o_p & (detection_probability(in_view, bparams) > 0)
 
 
+def window_median(values):
+    """Median of the finite entries of ``values`` (W,) (inf marks an empty slot), inf when there are none."""
+    n = jnp.sum(jnp.isfinite(values))
+    ordered = jnp.sort(values)
+    lo, hi = jnp.maximum((n - 1) // 2, 0), jnp.maximum(n // 2, 0)
+    return jnp.where(n > 0, 0.5 * (ordered[lo] + ordered[hi]), jnp.inf)
+
+
 def adapt_noise(track: NoiseTrack, obs, env_params: EnvParams, bparams: BeliefParams):
-    """Read the sensor's position noise from the detections: the running median of the second difference of
-    consecutive detections in view, a statistic that the pedestrian's (near constant) velocity leaves out
-    and a phantom moves by three steps at most (stochastic quantile tracking: the log median steps by
-    +-``noise_adapt_rate`` / 2). Returns (NoiseTrack, BeliefParams whose ``meas_std_m`` is the larger of
-    the told one and the read one)."""
+    """Read the sensor's position noise from the detections: the median of the last ``noise_window`` second
+    differences of consecutive detections in view, a statistic that the pedestrian's (near constant) velocity
+    leaves out; one beyond the validation gate (``gate_sigma`` of its std at the noise read so far) is a
+    phantom's and is left out too. Returns (NoiseTrack, BeliefParams whose ``meas_std_m``
+    is the larger of the told one and the read one); with ``noise_window`` = 0 the told one."""
+    if bparams.noise_window == 0:
+        return track, bparams
     y = split_obs(obs).ped_xy_m
     seen = seen_in_view(obs, env_params, bparams)
     d_m = jnp.linalg.norm(y - 2.0 * track.last_xy_m[0] + track.last_xy_m[1])
-    floor_m = _MEDIAN_PER_SIGMA * bparams.meas_std_m
-    q_m = jnp.maximum(track.d_median_m, floor_m)
-    stepped = q_m * jnp.exp(bparams.noise_adapt_rate * jnp.where(d_m > q_m, 0.5, -0.5))
-    q_m = jnp.where(seen & (track.n_run >= 2), jnp.maximum(stepped, floor_m), q_m)
+    # the validation gate (gate_sigma) on the second difference, whose std is sqrt(6) sigma: a jump beyond it is
+    # a phantom's, not the sensor's noise
+    sigma_m = jnp.maximum(bparams.meas_std_m, jnp.nan_to_num(window_median(track.d_window_m), posinf=0.0) / _MEDIAN_PER_SIGMA)
+    valid = seen & (track.n_run >= 2) & (d_m <= bparams.gate_sigma * math.sqrt(6.0) * sigma_m)
+    window = jnp.where(valid, jnp.concatenate([d_m[None], track.d_window_m[:-1]]), track.d_window_m)
     track = NoiseTrack(
         last_xy_m=jnp.where(seen, jnp.stack([y, track.last_xy_m[0]]), track.last_xy_m),
         n_run=jnp.where(seen, jnp.minimum(track.n_run + 1.0, 2.0), 0.0),
-        d_median_m=q_m,
+        d_window_m=window,
     )
-    return track, bparams.replace(meas_std_m=jnp.maximum(bparams.meas_std_m, q_m / _MEDIAN_PER_SIGMA))
+    read_m = window_median(window) / _MEDIAN_PER_SIGMA
+    return track, bparams.replace(meas_std_m=jnp.where(jnp.isfinite(read_m), jnp.maximum(bparams.meas_std_m, read_m),
+                                                       bparams.meas_std_m))  # fmt: skip
 
 
 def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefParams):
