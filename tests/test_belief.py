@@ -512,7 +512,7 @@ def _read_noise(noise_std_m, n_steps, bparams=BP, phantom_at=None, seed=0):
 
 def test_the_read_noise_finds_the_sensors_noise_and_stays_at_the_told_one_on_a_clean_sensor():
     read = _read_noise(0.4, 60)
-    assert 0.3 < np.median(read[12:]) < 0.5  # a window of detections (1 s) reaches it from the told 0.1 m
+    assert 0.3 < np.median(read[12:]) < 0.5  # the median of the detections so far reaches it from the told 0.1 m within 1.2 s
     assert np.all(_read_noise(0.0, 60) == BP.meas_std_m)  # the told noise is the floor, exactly
     assert np.all(_read_noise(0.4, 60, BP.replace(noise_window=0)) == BP.meas_std_m)  # off: told only
 

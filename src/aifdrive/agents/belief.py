@@ -499,6 +499,13 @@ def window_median(values):
     return jnp.where(n > 0, 0.5 * (ordered[lo] + ordered[hi]), jnp.inf)
 
 
+def _read_std_m(d_window_m, bparams: BeliefParams):
+    """The step's position noise: the larger of the told one and the one the window's median reads (the told one
+    while the window is empty)."""
+    read_m = jnp.nan_to_num(window_median(d_window_m), posinf=0.0) / _MEDIAN_PER_SIGMA
+    return jnp.maximum(bparams.meas_std_m, read_m)
+
+
 def adapt_noise(track: NoiseTrack, obs, env_params: EnvParams, bparams: BeliefParams):
     """Read the sensor's position noise from the detections: the median of the last ``noise_window`` second
     differences of consecutive detections in view, a statistic that the pedestrian's (near constant) velocity
@@ -512,17 +519,14 @@ def adapt_noise(track: NoiseTrack, obs, env_params: EnvParams, bparams: BeliefPa
     d_m = jnp.linalg.norm(y - 2.0 * track.last_xy_m[0] + track.last_xy_m[1])
     # the validation gate (gate_sigma) on the second difference, whose std is sqrt(6) sigma: a jump beyond it is
     # a phantom's, not the sensor's noise
-    sigma_m = jnp.maximum(bparams.meas_std_m, jnp.nan_to_num(window_median(track.d_window_m), posinf=0.0) / _MEDIAN_PER_SIGMA)
-    valid = seen & (track.n_run >= 2) & (d_m <= bparams.gate_sigma * math.sqrt(6.0) * sigma_m)
+    valid = seen & (track.n_run >= 2) & (d_m <= bparams.gate_sigma * math.sqrt(6.0) * _read_std_m(track.d_window_m, bparams))
     window = jnp.where(valid, jnp.concatenate([d_m[None], track.d_window_m[:-1]]), track.d_window_m)
     track = NoiseTrack(
         last_xy_m=jnp.where(seen, jnp.stack([y, track.last_xy_m[0]]), track.last_xy_m),
         n_run=jnp.where(seen, jnp.minimum(track.n_run + 1.0, 2.0), 0.0),
         d_window_m=window,
     )
-    read_m = window_median(window) / _MEDIAN_PER_SIGMA
-    return track, bparams.replace(meas_std_m=jnp.where(jnp.isfinite(read_m), jnp.maximum(bparams.meas_std_m, read_m),
-                                                       bparams.meas_std_m))  # fmt: skip
+    return track, bparams.replace(meas_std_m=_read_std_m(window, bparams))
 
 
 def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefParams):

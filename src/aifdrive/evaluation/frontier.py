@@ -26,7 +26,7 @@ from aifdrive.world import suite as suite_lib
 from aifdrive.world.params import MODES, make_params
 
 # Each agent's risk knob. Active inference: the paper's 7 ablation points (rho_H at B0 = 0.8, B0 at
-# rho_H = 0.3), plus rho_H 0 and 0.8 at B0 0.4, the corners the two one-at-a-time sweeps leave out.
+# rho_H = 0.3), plus rho_H 0 and 0.8 at B0 0.4, the corners the two one-at-a-time sweeps leave out,
 # and the agent's desired speed at the default rho_H and B0 (the shipped 12 m/s is the default point), the
 # efficiency knob a user turns first: does a faster drive reach the fast baselines' points?
 # Rule-based: its zone speed over the issue's 3..11 m/s (the shipped 5 and the paper's ~9 among them).
