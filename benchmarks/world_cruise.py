@@ -3,7 +3,7 @@ for a driver that ignores the pedestrian. 1,000 episodes per mode (seeds 0..999)
 
     python benchmarks/world_cruise.py [--episodes 1000]
 
-Prints a Markdown table (the one in docs/model.md, section World).
+Prints a Markdown table (the one in docs/experiments.md, "How dangerous is the world?").
 """
 
 from __future__ import annotations

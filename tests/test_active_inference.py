@@ -237,7 +237,7 @@ def test_the_turning_back_run_that_waited_behind_the_truck_corner_passes():
     assert bool(waits["timed_out"])
 
 
-# the rules against waiting behind a pedestrian who stands in the lane, off (docs/model.md, "Against waiting")
+# the rules against waiting behind a pedestrian who stands in the lane, off (docs/model.md, "Margins and stand-off")
 NO_STAND_OFF = dict(margin_speed_mps=0.0, settle_s=0.0)
 
 

@@ -34,13 +34,13 @@ class AIFParams:
     open-loop planners' 0.4 s: the contingency's pair work is about three open-loop evaluations, and at 0.6 s a
     step fits the paper's time budget while the ego below 10.8 m/s cannot skip the 6.5 m zone where o_c = 1
     between two checks (at 12 m/s it skips 0.7 m of it, but not the 8.5 m where the full-speed margin's o_c > 0);
-    the lateral primitives crawl at 1.5 m/s, not 2 (docs/model.md, "A coarser grid for the active-inference
-    agent").
+    the lateral primitives crawl at 1.5 m/s, not 2 (docs/experiments.md, "Why a 0.6 s grid for our
+    agent?").
 
     The agent prefers 12 m/s (``desired_speed_mps``; the shared default, 10 m/s, is the paper's start speed) and prices
     a collision at -175 nats (``collision_log_prob``, -100 shared): the paper's agent, its belief decayed, speeds up
     past 12.5 m/s (its figure 4), and the dearer collision keeps the collision rate where the faster drive would
-    raise it (docs/model.md, "The agent's speed and collision price")."""
+    raise it (docs/experiments.md, "What speed and collision price for our agent?")."""
 
     env: EnvParams = field(default_factory=EnvParams)
     belief: belief_lib.BeliefParams = field(default_factory=belief_lib.BeliefParams)

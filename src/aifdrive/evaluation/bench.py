@@ -54,7 +54,7 @@ def time_agent_step(m: int, n: int, *, repeats: int = 50, seed: int = 0, **agent
     env = make_params("random")
     agent = active_inference.make(env, n_policies=m, n_particles=n, **agent_overrides)
     # the parameters are arguments, as in the evaluation harness (one program for every parameter value); what
-    # that costs against compile-time constants, and where: docs/model.md, "Batches and compilation"
+    # that costs against compile-time constants, and where: docs/experiments.md, "What does one compiled program buy?"
     act = jax.jit(agent.act)
     params = jax.device_put(agent.params)
     key = jax.random.PRNGKey(seed)
