@@ -87,6 +87,9 @@ CASES = [
         (["--set", "bogus=1"], "bogus"),
         (["--suite", "nope"], "suite"),
         (["--suite", "varied", "--split", "test", "--seed", "2"], "--seed"),  # an even seed is train's
+        (["--preset", "nope"], "--preset"),
+        (["--agent", "reactive", "--preset", "paper"], "--preset"),  # an agent without presets
+        (["--preset", "paper", "--set", "horizon=1.5"], "horizon"),  # the preset's overrides are checked with --set's
         *WORLD,
     ]],
     (["run", "--out", "{file}"], "out"),
@@ -110,6 +113,7 @@ CASES = [
         (["--suite", "nope"], "suite"),
         (["--suite", "varied", "--split", "val"], "split"),
         (["--suite", "varied", "-p", "occ_length_m=8"], "occ_length_m"),  # a field the suite draws
+        (["--preset", "nope"], "--preset"),
         *BATCHING, *WORLD, *AGENT,
     ]],
     *[([command, "--out", "{file}"], "out") for command in ("evaluate", "ablate", "reproduce")],

@@ -62,6 +62,26 @@ def test_options_reach_the_active_inference_agent(tmp_path, monkeypatch):
     assert p.env.max_steps == 9  # the agent models the world it drives in
 
 
+def test_the_paper_preset_is_the_open_loop_planner_and_set_goes_over_it(tmp_path, monkeypatch):
+    """``--preset paper`` builds the agent ``OPEN_LOOP`` gives, records those overrides, and a ``--set`` of one of
+    its keys wins."""
+    from aifdrive.agents import active_inference
+    from aifdrive.evaluation import single
+
+    seen = {}
+
+    def stop(agent, env, seed, **_):
+        seen["agent"] = agent
+        raise SystemExit(0)
+
+    monkeypatch.setattr(single, "run_episode", stop)
+    args = ["run", "--preset", "paper", "--set", "meas_std_m=0.3", "--out", str(tmp_path / "run")]
+    assert runner.invoke(app, args).exit_code == 0
+    want = active_inference.make(**{**active_inference.OPEN_LOOP, "meas_std_m": 0.3}).params
+    assert seen["agent"].params == want
+    assert not seen["agent"].params.prefs.observation_aware and seen["agent"].params.planner.lateral_primitive_share == 0
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [

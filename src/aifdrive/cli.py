@@ -71,6 +71,18 @@ def _world(items: list[str] | None, mode_hint: str) -> dict:
     return dict(world_items(parse_overrides(items), mode_hint=mode_hint))
 
 
+def _overrides(agent: str, preset: str | None, set_) -> dict:
+    """The agent's overrides: the preset's (``agents.registry.PRESETS``), then ``--set``, which wins."""
+    from aifdrive.agents import registry
+    from aifdrive.evaluation import spec
+
+    return {**(registry.preset(agent, preset) if preset is not None else {}), **spec.parse_set(set_)}
+
+
+_PRESET_HELP = ("a named set of agent overrides, under --set: paper (active_inference: the paper's open-loop "
+                "planner, agents.active_inference.OPEN_LOOP)")
+
+
 def _comma_list(text: str | None) -> tuple[str, ...]:
     """"a, b,,c" -> ("a", "b", "c")."""
     return tuple(t.strip() for t in (text or "").split(",") if t.strip())
@@ -111,6 +123,7 @@ def run(
     particles: Optional[int] = typer.Option(None, help="active_inference: N, belief particles [default: 100]"),
     policies: Optional[int] = typer.Option(None, help="planners (not ppo_lstm): M, policies per CEM iteration [default: 100]"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="agent parameter override KEY=VALUE (repeatable)"),
+    preset: Optional[str] = typer.Option(None, help=_PRESET_HELP),
     out: Path = typer.Option(Path("runs/run"), help="output folder"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help="world parameter override NAME=VALUE (repeatable)"),
     gif: bool = typer.Option(True, help="write episode.gif (with the agent's particles, plan, B_t gauge where it has them)"),
@@ -136,7 +149,7 @@ def run(
         model_env = env  # what the agent is built for; an episode shows it its own world's geometry, as in a batch
         if suite is not None:
             env = _suite_world(suite, split, seed, mode.value, overrides)
-        extra = spec.parse_set(set_)
+        extra = _overrides(agent, preset, set_)
         options = [(o, k, v) for o, k, v in (("--rho-h", "rho_h", rho_h), ("--b0", "b0", b0),
                    ("--particles", "n_particles", particles), ("--policies", "n_policies", policies)) if v is not None]  # fmt: skip
         if policies is not None and "n_elites" not in extra:  # elites: a tenth of the policies, as by default
@@ -308,6 +321,7 @@ def evaluate(
     seed: int = typer.Option(0, min=0, help="run seed; episode i of mode m gets a seed derived from (seed, m, i)"),
     out: Path = typer.Option(Path("runs/evaluate"), help="output folder (rerun the same command to resume)"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help=_SET_HELP),
+    preset: Optional[str] = typer.Option(None, help=_PRESET_HELP),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
     suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
     split: str = typer.Option("train", help=_SPLIT_HELP),
@@ -320,7 +334,7 @@ def evaluate(
     from aifdrive.evaluation import spec
 
     try:
-        agent_spec = spec.AgentSpec.of(agent, spec.parse_set(set_))
+        agent_spec = spec.AgentSpec.of(agent, _overrides(agent, preset, set_))
         cfg = spec.EvalConfig(agent_spec, _modes(modes, suite), episodes_per_mode, seed,
                               _world(param, "choose the modes with --modes"), suite, split)  # fmt: skip
         res = run_lib.evaluate(cfg, out, **batching._asdict())

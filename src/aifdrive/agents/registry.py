@@ -45,6 +45,26 @@ LABELS = {"reactive": "Reactive", "rule_based": "Rule-based", "ppo_lstm": "PPO-L
 TITLES = {**LABELS, "active_inference": "Ours (active inference)"}  # figure panels
 
 
+def _open_loop():
+    from aifdrive.agents import active_inference
+
+    return active_inference.OPEN_LOOP
+
+
+# named sets of overrides, per agent: "paper" is the paper's open-loop planner (active_inference.OPEN_LOOP)
+PRESETS = {"active_inference": {"paper": _open_loop}}
+
+
+def preset(name: str, preset_name: str) -> dict:
+    """The overrides of the preset ``preset_name`` of agent ``name``; ValueError naming those it has."""
+    known = PRESETS.get(name, {})
+    if not known:
+        raise ValueError(f"--preset: agent {name} has no presets; got {preset_name!r}")
+    if preset_name not in known:
+        raise ValueError(f"--preset for agent {name} must be one of {', '.join(known)}; got {preset_name!r}")
+    return dict(known[preset_name]())
+
+
 def make(name: str, env: EnvParams, **overrides) -> Agent:
     """The agent called ``name`` for the world ``env``, with parameters overridden by name."""
     if name not in AGENTS:
