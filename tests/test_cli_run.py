@@ -63,8 +63,7 @@ def test_options_reach_the_active_inference_agent(tmp_path, monkeypatch):
 
 
 def test_the_paper_preset_is_the_open_loop_planner_and_set_goes_over_it(tmp_path, monkeypatch):
-    """``--preset paper`` builds the agent ``OPEN_LOOP`` gives, records those overrides, and a ``--set`` of one of
-    its keys wins."""
+    """``--preset paper`` builds the agent ``OPEN_LOOP`` gives, and a ``--set`` of one of its keys wins."""
     from aifdrive.agents import active_inference
     from aifdrive.evaluation import single
 
