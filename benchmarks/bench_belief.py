@@ -30,6 +30,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from aifdrive.agents import belief as bl  # noqa: E402
+from aifdrive.agents import prior  # noqa: E402
 from aifdrive.world.params import make_params  # noqa: E402
 
 OBS = {
@@ -42,7 +43,7 @@ def time_update(n: int, obs_name: str, calls: int, repeats: int):
     env = make_params("none")
     bp = bl.BeliefParams(n_particles=n)
     update = jax.jit(lambda k, b, o: bl.update(k, b, o, env, bp))
-    belief = bl.init(jax.random.PRNGKey(0), env, bp)
+    belief = prior.init(jax.random.PRNGKey(0), env, bp)
     obs = jnp.asarray(OBS[obs_name], jnp.float32)
     keys = list(jax.random.split(jax.random.PRNGKey(1), calls))
     jax.block_until_ready(update(keys[0], belief, obs))  # compile

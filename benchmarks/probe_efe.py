@@ -29,8 +29,9 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from aifdrive.agents import active_inference, efe, hypotheses, planner  # noqa: E402
+from aifdrive.agents import active_inference, efe, features, hypotheses, planner  # noqa: E402
 from aifdrive.agents import belief as belief_lib  # noqa: E402
+from aifdrive.agents import detections  # noqa: E402
 from aifdrive.evaluation import rollout  # noqa: E402
 from aifdrive.evaluation.spec import episode_seed, parse_set  # noqa: E402
 from aifdrive.world import scenario  # noqa: E402
@@ -88,14 +89,14 @@ def main(argv: list[str]) -> None:
     _, after, _ = act(k_act, a_state, obs)
     # the agent's step, repeated piece by piece (active_inference.act)
     k_upd, k_inj, k_roll, _ = jax.random.split(k_act, 4)
-    _, standing_s, bp = belief_lib.settle(a_state.still_xy_m, a_state.standing_s, obs, p.env, p.belief)
+    _, standing_s, bp = detections.settle(a_state.still_xy_m, a_state.standing_s, obs, p.env, p.belief)
     bel = belief_lib.update(k_upd, a_state.belief, obs, p.env, bp)
     ego_xy, ego_v = obs[0:2], obs[2:4]
     maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], p.hyp)
     seen = scenario.visible(ego_xy, bel.mean[:, :2], p.env)
-    settled = belief_lib.settled(standing_s, p.belief)
-    ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, p.planner.horizon, p.hyp, p.belief, p.env,
-                                          seen, settled)  # fmt: skip
+    settled = detections.settled(standing_s, p.belief)
+    speeds = hypotheses.maneuver_speeds(k_roll, bel, hypotheses.Imagined(maneuver, onset_s, seen, settled), p.hyp)
+    ped_xy = hypotheses.rollout_particles(bel, speeds, p.planner.horizon, p.belief, p.env)
     w = np.asarray(jnp.exp(bel.log_w) * bel.z)
     man, seen_np = np.asarray(maneuver), np.asarray(seen)
     walking = np.abs(np.asarray(bel.mean[:, 3])) > 0.3
@@ -116,7 +117,7 @@ def main(argv: list[str]) -> None:
 
     # the features of the whole belief, so that what a class's particle reveals is judged against the path of all the
     # expected particles in view (the agent's own reference), not of the class alone; then a class's weight only
-    peds = efe.pedestrian_features(ped_xy, jnp.asarray(w), p.prefs, p.env, seen, jnp.asarray(normal))
+    peds = features.pedestrian_features(ped_xy, jnp.asarray(w), p.prefs, p.env, seen, jnp.asarray(normal))
     xy, v, a = planner.rollout_ego(ego_xy, ego_v, batch, p.env)
 
     def scored(mask):

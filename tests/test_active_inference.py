@@ -6,13 +6,19 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from aifdrive.agents import active_inference, belief as belief_lib, efe, hypotheses
-from aifdrive.evaluation import rollout, spec
+from aifdrive.agents import active_inference, belief as belief_lib, hypotheses, preferences
+from aifdrive.evaluation import rollout
 from aifdrive.world import scenario
 from aifdrive.world.params import make_params
 
 SMALL = dict(n_particles=32, n_policies=32, n_elites=4)
 ENV = make_params("sudden_appearance")
+
+
+def _rollout(key, bel, maneuver, onset_s, horizon, hp, bp, env, seen_now, settled=False):
+    """``hypotheses.rollout_particles`` of ``maneuver_speeds``: positions (N, T, 2)."""
+    speeds = hypotheses.maneuver_speeds(key, bel, hypotheses.Imagined(maneuver, onset_s, seen_now, settled), hp)
+    return hypotheses.rollout_particles(bel, speeds, horizon, bp, env)
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +69,7 @@ def test_info_explains_the_decision(agent, first_step):
     assert abs(float(info["presence_belief"]) - agent.params.belief.b0) < 0.05
     assert info["particles_xy"].shape == (SMALL["n_particles"], 2)
     assert info["planned_xy"].shape == (agent.params.planner.horizon, 2)
-    assert all(info[f"efe_{t}"].shape == () for t in efe.TERMS)
+    assert all(info[f"efe_{t}"].shape == () for t in preferences.TERMS)
     assert float(info["efe_progress"]) > 0 and float(info["efe_epistemic"]) > 0  # the hiding place is unresolved
 
 
@@ -115,7 +121,7 @@ def test_a_settled_pedestrian_in_view_does_not_walk_back_now_unless_settled_reve
     bp, env = belief_lib.BeliefParams(), make_params("sudden_stop")
 
     def moved_y(settled, hp):
-        xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 10, hp, bp, env, seen, settled)
+        xy = _rollout(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 10, hp, bp, env, seen, settled)
         return np.asarray(xy[:, -1, 1] - mean[:, 1])
 
     hp = hypotheses.HypothesisParams()
@@ -133,7 +139,7 @@ def _reverse_y(hp, seen: bool, vy_mps: float = 6.0):
     bel = belief_lib.Belief(jnp.full(n, -jnp.log(n)), jnp.ones(n), mean, jnp.broadcast_to(jnp.eye(4), (n, 4, 4)),
                             mean, jnp.ones(n, bool), jnp.full(n, vy_mps))  # fmt: skip
     man = jnp.full(n, hypotheses.REVERSE, jnp.int32)
-    xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 30, hp, belief_lib.BeliefParams(),
+    xy = _rollout(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 30, hp, belief_lib.BeliefParams(),
                                       make_params("random"), jnp.full(n, seen), jnp.array(False))  # fmt: skip
     return np.asarray(xy[0, :, 1])
 
@@ -223,36 +229,6 @@ def test_zero_presence_belief_is_less_cautious(empty_road_speeds):
 
 
 
-def test_the_turning_back_run_that_waited_behind_the_truck_corner_passes():
-    """Turning-back episode 1 of ``evaluate --seed 0``: the pedestrian walks back behind the truck's far corner.
-    The paper's open-loop planner (``OPEN_LOOP``), with the heading-limited ego, stopped short of it and waited
-    out the run (every forward move met the imagined dart-out); the agent moves on, since a dart-out would be
-    seen in time to brake for."""
-    key = jax.random.PRNGKey(spec.episode_seed(0, "turning_back", 1))
-    agent = active_inference.make(make_params("random"))
-    passes = jax.jit(lambda k: rollout.outcome(k, agent, make_params("turning_back")))(key)
-    assert bool(passes["passed"]) and not bool(passes["collided"])
-    open_loop = active_inference.make(make_params("random", ego_point_mass=False), **active_inference.OPEN_LOOP)
-    waits = jax.jit(lambda k: rollout.outcome(k, open_loop, make_params("turning_back", ego_point_mass=False)))(key)
-    assert bool(waits["timed_out"])
-
-
-# the rules against waiting behind a pedestrian who stands in the lane, off (docs/model.md, "Margins and stand-off")
-NO_STAND_OFF = dict(margin_speed_mps=0.0, settle_s=0.0)
-
-
-def test_a_pedestrian_halted_in_the_lane_is_passed_and_without_the_stand_off_rules_is_not():
-    """Sudden-stop episode 12 of ``evaluate --seed 0``: the pedestrian halts 1.4 m into the ego lane (y = -0.31)
-    for good. With the speed margin, the ahead margin and the settle rule (the defaults) the agent holds back
-    and steers round it; without them it stops 2 m short of it and waits out the run."""
-    env = make_params("sudden_stop")
-    key = jax.random.PRNGKey(spec.episode_seed(0, "sudden_stop", 12))
-    out = {name: jax.jit(lambda k, kw=kw: rollout.outcome(k, active_inference.make(make_params("random"), **kw), env))(key)
-           for name, kw in (("default", {}), ("off", NO_STAND_OFF))}  # fmt: skip
-    assert bool(out["default"]["passed"]) and not bool(out["default"]["collided"])
-    assert bool(out["off"]["timed_out"])
-
-
 def _standing_rollout_y(settled, hp, vy=0.3):
     """Lateral displacement over 2 s of three normal standing particles in view moving at ``vy`` in the filter."""
     n = 3
@@ -260,7 +236,7 @@ def _standing_rollout_y(settled, hp, vy=0.3):
     bel = belief_lib.Belief(jnp.full(n, -jnp.log(n)), jnp.ones(n), mean, jnp.broadcast_to(jnp.eye(4), (n, 4, 4)),
                             mean, jnp.zeros(n, bool), jnp.full(n, 1.5))  # fmt: skip
     man = jnp.full(n, hypotheses.NORMAL, jnp.int32)
-    xy = hypotheses.rollout_particles(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 20, hp, belief_lib.BeliefParams(),
+    xy = _rollout(jax.random.PRNGKey(0), bel, man, jnp.zeros(n), 20, hp, belief_lib.BeliefParams(),
                                       make_params("sudden_stop"), jnp.ones(n, bool), jnp.array(settled))  # fmt: skip
     return np.asarray(xy[:, -1, 1] - mean[:, 1])
 

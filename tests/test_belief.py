@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from aifdrive.agents import belief as bl
+from aifdrive.agents import detections
+from aifdrive.agents import prior
 from aifdrive.agents import filtering
 from aifdrive.world import scenario
 from aifdrive.world.params import MODES, make_params
@@ -52,14 +54,14 @@ JIT = {
     "update": jax.jit(bl.update),
     "update_with_info": jax.jit(bl.update_with_info),
     "correct": jax.jit(bl.correct),
-    "anchors": jax.jit(bl.sample_anchors, static_argnums=1),
+    "anchors": jax.jit(prior.sample_anchors, static_argnums=1),
     "kalman_condition": jax.jit(filtering.kalman_condition),
     "v_kalman_condition": jax.jit(jax.vmap(filtering.kalman_condition, in_axes=(0, 0, None, None, None))),
     "condition_on_position": jax.jit(filtering.condition_on_position),
     "mean_dynamics": jax.jit(bl.mean_dynamics),
     "sample_behaviour": jax.jit(bl.sample_behaviour),
     "v_indices": jax.jit(jax.vmap(filtering.systematic_indices, in_axes=(0, None))),
-    "v_init": jax.jit(jax.vmap(bl.init, in_axes=(0, None, None))),  # init ignores the reset switch: pass BP
+    "v_init": jax.jit(jax.vmap(prior.init, in_axes=(0, None, None))),  # init ignores the reset switch: pass BP
     "v_filter_step": jax.jit(jax.vmap(_filter_step, in_axes=(0, 0, 0, None, None))),
     "v_reset": jax.jit(jax.vmap(scenario.reset, in_axes=(0, None))),
     "v_world_step": jax.jit(jax.vmap(_world_step, in_axes=(0, 0, None, None))),
@@ -244,7 +246,7 @@ def test_init_matches_the_prior():
     n = BP.n_particles
     assert abs(float(bl.presence_probability(b)) - BP.b0) <= 1.0 / n
     assert abs(float(jax.nn.logsumexp(b.log_w))) < 1e-5 and np.ptp(np.asarray(b.log_w)) == 0
-    lo, hi = bl.hiding_region(ENV, BP)
+    lo, hi = prior.hiding_region(ENV, BP)
     xy = np.asarray(b.anchor[:, :2])
     assert np.all(xy >= np.asarray(lo)) and np.all(xy <= np.asarray(hi))
     start = jnp.array([ENV.ego_x0_m, ENV.ego_y0_m])
@@ -259,9 +261,9 @@ def test_init_matches_the_prior():
 def test_prior_falls_back_to_a_hidden_point_when_nothing_is_hidden():
     past_the_truck = jnp.array([30.0, 0.0])  # everything behind the truck is in view from here
     xy = JIT["anchors"](jax.random.PRNGKey(0), 20_000, past_the_truck, ENV, BP)
-    np.testing.assert_allclose(np.asarray(xy), np.broadcast_to(np.asarray(bl.fallback_hiding_place(ENV)), xy.shape))
+    np.testing.assert_allclose(np.asarray(xy), np.broadcast_to(np.asarray(prior.fallback_hiding_place(ENV)), xy.shape))
     start = jnp.array([ENV.ego_x0_m, ENV.ego_y0_m])
-    assert not bool(scenario.visible(start, bl.fallback_hiding_place(ENV), ENV))
+    assert not bool(scenario.visible(start, prior.fallback_hiding_place(ENV), ENV))
 
 
 @pytest.mark.parametrize("changes,field", [
@@ -474,19 +476,19 @@ def test_a_pedestrian_seen_standing_settles_after_settle_s_and_a_step_away_reset
     obs_at = lambda x, y, seen=1.0: jnp.array([0, 0, 10, 0, 0, 0, seen, x, y, 0], jnp.float32)
     still, t, hazards = jnp.zeros(2), jnp.zeros(()), []
     for k in range(15):
-        still, t, p = bl.settle(still, t, obs_at(12.0, -1.0 + 0.01 * k), env, bp)
+        still, t, p = detections.settle(still, t, obs_at(12.0, -1.0 + 0.01 * k), env, bp)
         hazards.append(float(p.hazard_per_s))
     assert hazards[:10] == [1.0] * 10 and hazards[11:] == [pytest.approx(0.1)] * 4
-    _, t_moved, p = bl.settle(still, t, obs_at(12.0, 0.0), env, bp)  # 1 m from where it stood
+    _, t_moved, p = detections.settle(still, t, obs_at(12.0, 0.0), env, bp)  # 1 m from where it stood
     assert float(t_moved) == 0.0 and float(p.hazard_per_s) == 1.0
     # a step without a detection (a miss) and a detection from the truck's shadow (clutter) leave the count
-    _, t_missed, _ = bl.settle(still, t, obs_at(0.0, 0.0, seen=0.0), env, bp)
+    _, t_missed, _ = detections.settle(still, t, obs_at(0.0, 0.0, seen=0.0), env, bp)
     assert float(t_missed) == float(t)
-    _, t_shadow, _ = bl.settle(still, t, obs_at(float(env.occ_cx_m + 0.5 * env.occ_length_m + 0.5), float(env.occ_cy_m)), env, bp)
+    _, t_shadow, _ = detections.settle(still, t, obs_at(float(env.occ_cx_m + 0.5 * env.occ_length_m + 0.5), float(env.occ_cy_m)), env, bp)
     assert float(t_shadow) == float(t)
     off = bl.BeliefParams(settle_s=0.0)
-    assert bl.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # settle_s = 0: the constant hazard
-    assert bool(bl.settled(t, bp)) and not bool(bl.settled(t_moved, bp)) and not bool(bl.settled(t, off))
+    assert detections.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # settle_s = 0: the constant hazard
+    assert bool(detections.settled(t, bp)) and not bool(detections.settled(t_moved, bp)) and not bool(detections.settled(t, off))
 
 
 def _read_noise(noise_std_m, n_steps, bparams=BP, phantom_at=None, seed=0):
@@ -503,10 +505,10 @@ def _read_noise(noise_std_m, n_steps, bparams=BP, phantom_at=None, seed=0):
         det[phantom_at] += (8.0, 0.0)
 
     def body(track, y):
-        track, bp = bl.adapt_noise(track, _obs(ego, seen=True, ped_xy=y), env, bparams)
+        track, bp = detections.adapt_noise(track, _obs(ego, seen=True, ped_xy=y), env, bparams)
         return track, bp.meas_std_m
 
-    _, read = jax.lax.scan(body, bl.init_noise_track(bparams), jnp.asarray(det, jnp.float32))
+    _, read = jax.lax.scan(body, detections.init_noise_track(bparams), jnp.asarray(det, jnp.float32))
     return np.asarray(read)
 
 
@@ -528,6 +530,6 @@ def test_one_phantom_leaves_the_read_noise_where_it_was():
 
 def test_the_window_median_counts_only_filled_slots():
     inf = np.inf
-    med = lambda v: float(bl.window_median(jnp.asarray(v, jnp.float32)))
+    med = lambda v: float(detections.window_median(jnp.asarray(v, jnp.float32)))
     assert med([inf, inf, inf]) == inf and med([2.0, inf, inf]) == 2.0
     assert med([3.0, 1.0, inf, inf]) == 2.0 and med([5.0, 1.0, 3.0, inf]) == 3.0

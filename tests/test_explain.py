@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from aifdrive.agents import active_inference as aif
-from aifdrive.agents import efe, explain, planner
+from aifdrive.agents import explain, planner, preferences
 from aifdrive.evaluation import rollout
 from aifdrive.world.params import make_params
 
-ZERO = {k: 0.0 for k in efe.TERMS}
+ZERO = {k: 0.0 for k in preferences.TERMS}
 
 
 def _result(first_lon, costs):
@@ -24,7 +24,7 @@ def _result(first_lon, costs):
 
 def _cost_fn(actions):
     g = actions[:, 0, 0]
-    return g, {k: g * (i == 0) for i, k in enumerate(efe.TERMS)}
+    return g, {k: g * (i == 0) for i, k in enumerate(preferences.TERMS)}
 
 
 def test_the_runner_up_is_the_best_candidate_that_decides_otherwise():
@@ -68,8 +68,8 @@ def test_explain_acts_as_act_does():
     for k, v in info1.items():
         np.testing.assert_array_equal(np.asarray(v), np.asarray(info2[k]), err_msg=k)
     assert set(info2) - set(info1) >= {"top_xy", "runner_up_xy", "runner_up_cost", "hidden_share", "particles_crossing"}
-    top_g = sum(sign * np.asarray(info2[f"top_efe_{k}"]) for k, sign in efe.TERMS.items())
+    top_g = sum(sign * np.asarray(info2[f"top_efe_{k}"]) for k, sign in preferences.TERMS.items())
     np.testing.assert_allclose(top_g, np.asarray(info2["top_cost"]), rtol=1e-4, atol=1e-3)  # each candidate's terms
-    runner_g = sum(sign * float(info2[f"runner_up_efe_{k}"]) for k, sign in efe.TERMS.items())
+    runner_g = sum(sign * float(info2[f"runner_up_efe_{k}"]) for k, sign in preferences.TERMS.items())
     assert runner_g == pytest.approx(float(info2["runner_up_cost"]), rel=1e-4, abs=1e-3)
     assert 0.0 <= float(info2["hidden_share"]) <= 1.0

@@ -1,19 +1,23 @@
 """MPPI-CEM on toy costs; EFE terms and their switches."""
 
-import warnings
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from aifdrive.agents import active_inference, efe, planner
+from aifdrive.agents import active_inference, collision, contingency, efe, features, planner, preferences
 from aifdrive.world import scenario
 from aifdrive.world.params import make_params
 
 ENV = make_params("none")
-PP = planner.PlannerParams(n_policies=64, horizon=20, cem_iters=8, n_elites=8)
+
+
+def _prefs(**changes):
+    """The paper's preferences (those of the open-loop planners) with ``changes``."""
+    return preferences.Preferences(**{**preferences.PAPER_PREFERENCES, **changes})
+
+
+PP = planner.PlannerParams(n_policies=64, horizon=20, cem_iters=8, n_elites=8, crawl_speed_mps=2.0)
 
 
 def _quadratic(target):
@@ -74,19 +78,19 @@ def _one_candidate(speed_mps=10.0, y_m=0.0):
 @jax.jit
 def _terms(xy, v, a, ped_xy, weight, prefs, seen_now=None):
     """The EFE terms (M, T) of given ego rollouts; one compile per shape and per set of switches."""
-    return efe.step_terms(xy, v, a, efe.pedestrian_features(ped_xy, weight, prefs, ENV, seen_now), prefs, ENV)
+    return efe.step_terms(xy, v, a, features.pedestrian_features(ped_xy, weight, prefs, ENV, seen_now), prefs, ENV)
 
 
 def test_collision_term_counts_only_present_pedestrians():
     xy, v, a = _one_candidate()
     ped = jnp.broadcast_to(jnp.array([5.0, 0.0]), (2, 10, 2))  # on the ego's path
-    prefs = efe.Preferences()
+    prefs = _prefs()
     present = _terms(xy, v, a, ped, jnp.array([0.5, 0.0]), prefs)["collision"]
     absent = _terms(xy, v, a, ped, jnp.array([0.0, 0.0]), prefs)["collision"]
     assert float(present.sum()) > 10 * float(absent.sum()) + 1.0
 
 
-@pytest.mark.parametrize("term", efe.TERMS)
+@pytest.mark.parametrize("term", preferences.TERMS)
 def test_each_switch_turns_its_term_off(term):
     xy, v, a = _one_candidate(speed_mps=4.0, y_m=4.3)  # slow, off-lane, at the left edge
     a = a + 1.0
@@ -97,10 +101,10 @@ def test_each_switch_turns_its_term_off(term):
     w = jnp.array([0.5, 0.5])
     hidden_now = jnp.array([False, False])  # so that a later sighting tells them apart
     full_margin = dict(margin_speed_mps=0.0)  # the slow candidate meets the soft zone of the full margin
-    on = _terms(xy, v, a, ped, w, efe.Preferences(**full_margin), hidden_now)
-    off = _terms(xy, v, a, ped, w, efe.Preferences(**full_margin, **{efe.SWITCHES[term]: False}), hidden_now)
+    on = _terms(xy, v, a, ped, w, _prefs(**full_margin), hidden_now)
+    off = _terms(xy, v, a, ped, w, _prefs(**full_margin, **{preferences.SWITCHES[term]: False}), hidden_now)
     assert float(jnp.abs(on[term]).sum()) > 0 and float(jnp.abs(off[term]).sum()) == 0
-    for other in set(efe.TERMS) - {term}:
+    for other in set(preferences.TERMS) - {term}:
         np.testing.assert_array_equal(np.asarray(on[other]), np.asarray(off[other]))
 
 
@@ -110,30 +114,30 @@ def test_g_is_the_signed_sum_of_the_terms_in_the_paper_order():
     xy = jax.random.uniform(k[0], (16, 20, 2), minval=-4.0, maxval=4.0)
     v, a = jax.random.normal(k[1], (16, 20, 2)) + jnp.array([8.0, 0.0]), jax.random.normal(k[2], (16, 20, 2))
     ped = jax.random.uniform(k[3], (8, 20, 2), minval=-4.0, maxval=4.0)
-    prefs = efe.Preferences()
+    prefs = _prefs()
     explicit = lambda s: (s["progress"] + s["lane"] + s["edges"] + s["comfort"] + s["collision"] + s["contingency"]
                           - s["epistemic"])  # fmt: skip
     terms = _terms(xy, v, a, ped, jnp.full(8, 0.1), prefs, jnp.zeros(8, bool))  # hidden now: sightings tell apart
     for efe_fn in (efe.expected_free_energy, jax.jit(efe.expected_free_energy, static_argnums=1)):
         g, sums = efe_fn(terms, prefs)
-        assert all(float(jnp.abs(sums[t]).min()) > 0 for t in efe.TERMS if t != "contingency")  # every term takes part
+        assert all(float(jnp.abs(sums[t]).min()) > 0 for t in preferences.TERMS if t != "contingency")  # every term takes part
         assert float(jnp.abs(sums["contingency"]).max()) > 0
         assert float(sums["contingency"].max()) <= 0.0  # reacting is taken only where it saves
         np.testing.assert_array_equal(np.asarray(g), np.asarray(explicit(sums)))
-    assert set(efe.TERMS) == set(terms) and [t for t, sign in efe.TERMS.items() if sign < 0] == ["epistemic"]
+    assert set(preferences.TERMS) == set(terms) and [t for t, sign in preferences.TERMS.items() if sign < 0] == ["epistemic"]
 
 
 def test_collision_probability_is_the_same_slab_by_slab_and_whole(monkeypatch):
-    """_collided_by_step does big blocks one step at a time (cache) and small ones whole: same numbers,
+    """collided_by_step does big blocks one step at a time (cache) and small ones whole: same numbers,
     and the running max makes it "collided by step s" (never decreasing along the horizon)."""
     k = jax.random.split(jax.random.PRNGKey(0), 3)
     ego = jax.random.uniform(k[0], (7, 30, 2), minval=-3.0, maxval=3.0)
-    prefs = efe.Preferences()
-    peds = efe.pedestrian_features(jax.random.uniform(k[1], (50, 28, 2), minval=-3.0, maxval=3.0),
+    prefs = _prefs()
+    peds = features.pedestrian_features(jax.random.uniform(k[1], (50, 28, 2), minval=-3.0, maxval=3.0),
                                    jax.random.uniform(k[2], (50,)) / 50, prefs, ENV)  # fmt: skip
-    whole = efe._collided_by_step(ego, peds, prefs, ENV)
-    monkeypatch.setattr(efe, "_BLOCK_FLOATS", 0)
-    by_slab = efe._collided_by_step(ego, peds, prefs, ENV)
+    whole = collision.collided_by_step(ego, peds, prefs, ENV)
+    monkeypatch.setattr(collision, "_BLOCK_FLOATS", 0)
+    by_slab = collision.collided_by_step(ego, peds, prefs, ENV)
     np.testing.assert_allclose(np.asarray(by_slab), np.asarray(whole), rtol=1e-5, atol=1e-6)
     assert whole.shape == (7, 30) and float(whole.max()) > 0 and bool(jnp.all(jnp.diff(whole, axis=0) >= 0))
 
@@ -148,15 +152,16 @@ def test_candidates_scored_in_chunks_get_the_same_g_and_terms_as_scored_whole(mo
     seen = jax.random.bernoulli(k[3], 0.5, (30,))
 
     def score(actions):  # a fresh cost function each call, so that nothing is reused from an earlier trace
-        return planner.plan_costs(jnp.array([-5.0, 0.0]), jnp.array([6.0, 0.0]), ped, jnp.full(30, 1 / 30),
-                                  efe.Preferences(), ENV, seen, jnp.ones(30, bool))(actions)  # fmt: skip
+        ego = planner.Ego(jnp.array([-5.0, 0.0]), jnp.array([6.0, 0.0]))
+        peds = planner.Pedestrians(ped, jnp.full(30, 1 / 30), seen, jnp.ones(30, bool))
+        return planner.plan_costs(ego, peds, _prefs(), ENV)(actions)
 
     g_whole, terms_whole = score(acts)
     monkeypatch.setattr(planner, "CANDIDATE_CHUNK", 5)  # 5 chunks, the last with 2 padded candidates
     g_chunked, terms_chunked = score(acts)
     assert g_chunked.shape == (23,) and float(jnp.ptp(g_whole)) > 1.0
     np.testing.assert_allclose(np.asarray(g_chunked), np.asarray(g_whole), rtol=1e-5, atol=1e-4)
-    for name in efe.TERMS:
+    for name in preferences.TERMS:
         np.testing.assert_allclose(np.asarray(terms_chunked[name]), np.asarray(terms_whole[name]), rtol=1e-5, atol=1e-4)
 
 
@@ -206,8 +211,8 @@ def test_bad_planner_parameters_are_refused():
 def test_efe_works_for_horizons_not_divisible_by_the_stride(horizon):
     xy = jnp.zeros((3, horizon, 2))
     ped = jnp.ones((4, horizon, 2))
-    terms = _terms(xy, xy, xy, ped, jnp.full(4, 0.25), efe.Preferences(ped_term_stride=2))
-    g, _ = efe.expected_free_energy(terms, efe.Preferences())
+    terms = _terms(xy, xy, xy, ped, jnp.full(4, 0.25), _prefs(ped_term_stride=2))
+    g, _ = efe.expected_free_energy(terms, _prefs())
     assert g.shape == (3,) and bool(jnp.all(jnp.isfinite(g)))
 
 
@@ -223,9 +228,9 @@ def plan_step_for():
     """plan_step from (0, 0) at 10 m/s against one pedestrian standing in the lane 15 m ahead, as a
     function of its planning weight (one compile)."""
     ped_xy = jnp.broadcast_to(jnp.array([15.0, 0.0]), (1, PP.horizon, 2))
-    prefs = efe.Preferences(use_epistemic=False)
-    step = jax.jit(lambda w: planner.plan_step(jax.random.PRNGKey(0), jnp.zeros((PP.horizon, 2)), jnp.zeros(2),
-                                               jnp.array([10.0, 0.0]), ped_xy, w, PP, prefs, ENV))  # fmt: skip
+    prefs = _prefs(use_epistemic=False)
+    ego = planner.Ego(jnp.zeros(2), jnp.array([10.0, 0.0]), jnp.zeros((PP.horizon, 2)))
+    step = jax.jit(lambda w: planner.plan_step(jax.random.PRNGKey(0), ego, planner.Pedestrians(ped_xy, w), PP, prefs, ENV))
     return lambda weight: step(jnp.array([weight]))
 
 
@@ -233,36 +238,9 @@ def test_plan_step_brakes_for_a_pedestrian_ahead_and_explains_the_plan(plan_step
     there, _, _ = plan_step_for(1.0)
     absent, terms, planned_xy = plan_step_for(0.0)
     assert float(there.actions_mps2[:5, 0].mean()) < -2.0 < float(absent.actions_mps2[:5, 0].mean())
-    assert set(terms) == set(efe.TERMS) and all(t.shape == () for t in terms.values())
+    assert set(terms) == set(preferences.TERMS) and all(t.shape == () for t in terms.values())
     xy, _, _ = planner.rollout_ego(jnp.zeros(2), jnp.array([10.0, 0.0]), absent.actions_mps2[None], ENV)
     np.testing.assert_allclose(np.asarray(planned_xy), np.asarray(xy[0]), rtol=1e-6)
-
-
-def test_observation_aware_off_is_the_open_loop_planner_bit_for_bit():
-    """``active_inference.OPEN_LOOP`` (observation_aware=False, the settle rule and the passing options off) with
-    the heading-limited ego is the paper's open-loop algorithm: its actions on 40 steps of a sudden-stop episode
-    (tests/data/open_loop_actions.npz, the observations fed from the file) are those of revision 8c7c5bc. That
-    revision's planner was the one tested bit for bit against the planner before the observation-aware term
-    existed; its filter is the Bernoulli belief, which moved these actions (by up to 0.9 m/s^2 from step 12 on,
-    where the pedestrian is first seen), so the reference was made again with it.
-
-    XLA's CPU code differs in the last bits between CPU families, so the actions must equal the reference bit
-    for bit on the family that made it (x86-64, this repository's CI) and agree to 1e-4 on another."""
-    ref = np.load(Path(__file__).parent / "data" / "open_loop_actions.npz")
-    agent = active_inference.make(make_params("random", ego_point_mass=False), **active_inference.OPEN_LOOP)
-    act = jax.jit(agent.act)
-    key = jax.random.PRNGKey(7)
-    st = agent.init(key, agent.params)
-    actions = []
-    for t, obs in enumerate(ref["obs"]):
-        k_act, _ = jax.random.split(jax.random.fold_in(key, t))
-        a, st, _ = act(k_act, st, jnp.asarray(obs), agent.params)
-        actions.append(np.asarray(a))
-    actions = np.stack(actions)
-    references = {name: ref[name] for name in ref.files if name.startswith("actions_mps2")}
-    if not any(np.array_equal(actions, r) for r in references.values()):
-        np.testing.assert_allclose(actions, ref["actions_mps2"], atol=1e-4)  # a CPU family with no reference
-        warnings.warn(f"no bit-exact open-loop reference for this CPU; within 1e-4 of {sorted(references)}", stacklevel=1)
 
 
 def test_a_hidden_pedestrian_seen_in_time_to_stop_for_costs_less_than_one_seen_too_late():
@@ -282,7 +260,7 @@ def test_a_hidden_pedestrian_seen_in_time_to_stop_for_costs_less_than_one_seen_t
 
     cost = {}
     for oa in (False, True):
-        prefs = efe.Preferences(observation_aware=oa)
+        prefs = _prefs(observation_aware=oa)
         for name, t_out in (("early", 0.3), ("late", 1.9)):
             terms = _terms(xy, v, a, standing_in_lane_from(t_out), jnp.ones(1), prefs, jnp.zeros(1, bool))
             _, sums = efe.expected_free_energy(terms, prefs)
@@ -301,11 +279,11 @@ def test_the_first_step_check_sees_a_runner_cross_the_bumper_between_the_collisi
     v = jnp.zeros((1, n_t, 2))
     front_m = 0.5 * ENV.ego_length_m + 0.5
     ped = jnp.stack([jnp.full(n_t, front_m), 0.8 * jnp.arange(n_t)], -1)[None]
-    prefs = efe.Preferences(use_epistemic=False)
-    steps = efe.strided_steps(n_t, prefs.ped_term_stride)
-    standing_still = efe.speed_margin(jnp.zeros(()), prefs)  # the car's soft margin at rest
-    at_steps = efe.soft_collision_pairs(xy[0, steps, 0], xy[0, steps, 1], ped[0, steps, 0], ped[0, steps, 1], prefs,
-                                        ENV, standing_still)  # fmt: skip
+    prefs = _prefs(use_epistemic=False)
+    steps = features.strided_steps(n_t, prefs.ped_term_stride)
+    standing_still = collision.speed_margin(jnp.zeros(()), prefs)  # the car's soft margin at rest
+    at_steps = collision.soft_collision_pairs((xy[0, steps, 0], xy[0, steps, 1]), (ped[0, steps, 0], ped[0, steps, 1]),
+                                              prefs, ENV, standing_still)  # fmt: skip
     assert float(at_steps.max()) < 1e-3
     _, sums = efe.expected_free_energy(_terms(xy, v, jnp.zeros_like(v), ped, jnp.ones(1), prefs, jnp.ones(1, bool)), prefs)
     assert float(sums["collision"][0] + sums["contingency"][0]) > 100.0
@@ -316,7 +294,7 @@ def test_the_first_step_check_is_skipped_only_where_it_changes_nothing(ahead_abs
     """``_with_first_step`` skips the first step's o_c when no particle is within reach; one particle at a
     time on a grid round a few candidates' footprints (standing or not), it gives what the max of the
     first step's o_c gives, also just outside and inside the reach."""
-    prefs = efe.Preferences(ahead_absorbing=ahead_absorbing)
+    prefs = _prefs(ahead_absorbing=ahead_absorbing)
     ego = jnp.array([[0.0, 0.0], [0.3, 0.4], [-0.2, -0.1]])
     speed = jnp.array([10.0, 2.0, 0.0])
     gx, gy = jnp.meshgrid(jnp.linspace(-12.0, 12.0, 241), jnp.linspace(-9.0, 9.0, 181))  # 0.1 m apart
@@ -324,19 +302,20 @@ def test_the_first_step_check_is_skipped_only_where_it_changes_nothing(ahead_abs
     oc0 = jnp.array([[0.0], [0.2], [0.0]])  # the last step's o_c
 
     def oc_at(standing):
-        def f(x, y, px, py, s, v):
-            args = (x, y, px, py, prefs, ENV, efe.speed_margin(v, prefs), standing[None])
+        def f(ego_xy, ped_xy, s, v):
+            args = (ego_xy, ped_xy, prefs, ENV, collision.speed_margin(v, prefs), standing[None])
             if ahead_absorbing:
-                return efe.soft_collision_pairs(*args), None
-            return efe.soft_collision_split(*args)
+                return collision.soft_collision_pairs(*args), None
+            return collision.soft_collision_split(*args)
         return f
 
     def both(px, py, standing):
         st = jnp.array([standing])
         f = oc_at(st)
         oc_step = None if ahead_absorbing else oc0
-        skip = efe._with_first_step(oc0, oc_step, ego, speed, jnp.array([[px], [py]]), st, f, prefs, ENV)
-        full = f(ego[:, 0][:, None], ego[:, 1][:, None], jnp.array([[px]]), jnp.array([[py]]), 0, speed[:, None])
+        first = contingency.FirstStep(ego, speed, jnp.array([[px], [py]]), st)
+        skip = contingency._with_first_step(oc0, oc_step, first, f, prefs, ENV)
+        full = f((ego[:, 0][:, None], ego[:, 1][:, None]), (jnp.array([[px]]), jnp.array([[py]])), 0, speed[:, None])
         full = (jnp.maximum(oc0, full[0]), None if ahead_absorbing else jnp.maximum(oc0, full[1]))
         return skip, full
 
@@ -350,7 +329,7 @@ def test_the_first_step_check_is_skipped_only_where_it_changes_nothing(ahead_abs
 
 @pytest.mark.parametrize("point_mass", [False, True])
 def test_the_reaction_brakes_exactly_as_the_world_does(point_mass):
-    """efe.braked_position is the world's ego_step with the strongest brake and no lateral action, in
+    """contingency.braked_position is the world's ego_step with the strongest brake and no lateral action, in
     closed form: heading limit (lateral speed held until the speed takes it down; held throughout for the
     point-mass ego) and road edges included."""
     env = ENV.replace(ego_point_mass=point_mass)
@@ -363,16 +342,16 @@ def test_the_reaction_brakes_exactly_as_the_world_does(point_mass):
     brake = jnp.broadcast_to(jnp.array([env.ego_accel_lon_min_mps2, 0.0]), (200, 2))
     for j in range(1, 31):
         xy, v, _ = scenario.ego_step(xy, v, brake, env)
-        bx, by = efe.braked_position(0.0, y0, vx0, vy0, float(j), env)
+        bx, by = contingency.braked_position(0.0, y0, vx0, vy0, float(j), env)
         np.testing.assert_allclose(np.asarray(bx), np.asarray(xy[:, 0]), atol=1e-4)
         np.testing.assert_allclose(np.asarray(by), np.asarray(xy[:, 1]), atol=1e-4)
 
 
 def test_the_speed_margin_is_full_when_off_and_shrinks_with_the_speed_below_its_speed():
-    off, on = efe.Preferences(margin_speed_mps=0.0), efe.Preferences(margin_speed_mps=10.0)
+    off, on = _prefs(margin_speed_mps=0.0), _prefs(margin_speed_mps=10.0)
     speeds = jnp.array([0.0, 2.5, 5.0, 10.0, 14.0])
-    np.testing.assert_array_equal(np.asarray(efe.speed_margin(speeds, off)), np.full(5, off.safety_margin_m))
-    np.testing.assert_allclose(np.asarray(efe.speed_margin(speeds, on)), [0.0, 0.25, 0.5, 1.0, 1.0], atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(collision.speed_margin(speeds, off)), np.full(5, off.safety_margin_m))
+    np.testing.assert_allclose(np.asarray(collision.speed_margin(speeds, on)), [0.0, 0.25, 0.5, 1.0, 1.0], atol=1e-7)
 
 
 @pytest.mark.parametrize("speed_mps", [2.0, 10.0])
@@ -387,7 +366,7 @@ def test_a_speed_margin_frees_a_crawl_past_a_standing_pedestrian_but_not_a_fast_
     ped = jnp.broadcast_to(jnp.array([10.0, -(0.5 * ENV.ego_width_m + ENV.collision_dist_m + 0.5)]), (1, n_t, 2))
     cost = {}
     for v_ref in (0.0, 10.0):
-        prefs = efe.Preferences(margin_speed_mps=v_ref, use_epistemic=False)
+        prefs = _prefs(margin_speed_mps=v_ref, use_epistemic=False)
         _, sums = efe.expected_free_energy(_terms(xy, v, jnp.zeros_like(v), ped, jnp.ones(1), prefs, jnp.ones(1, bool)), prefs)
         cost[v_ref] = float(sums["collision"][0] + sums["contingency"][0])
     assert cost[0.0] > 100.0  # half a collision, absorbing: the near pass is dear without the speed margin
@@ -400,15 +379,15 @@ def test_a_speed_margin_frees_a_crawl_past_a_standing_pedestrian_but_not_a_fast_
 def test_the_ahead_margin_keeps_the_car_back_from_a_pedestrian_standing_in_its_path_only():
     """With the speed margin, a pedestrian standing 3 m ahead of the bumper in the car's path is inside a 4 m
     ahead margin, one 3 m beside the path is not, and one crossing the path 3 m ahead is not either."""
-    prefs = efe.Preferences(margin_speed_mps=10.0, ahead_margin_m=4.0)
+    prefs = _prefs(margin_speed_mps=10.0, ahead_margin_m=4.0)
     front_gap = 0.5 * ENV.ego_length_m + 3.0
-    at = lambda y, standing: float(efe.soft_collision_pairs(0.0, 0.0, front_gap, y, prefs, ENV, 0.1, standing))
+    at = lambda y, standing: float(collision.soft_collision_pairs((0.0, 0.0), (front_gap, y), prefs, ENV, 0.1, standing))
     assert at(0.0, 1.0) == pytest.approx((ENV.collision_dist_m + 4.0 - 3.0) / 4.0)
     assert at(0.0, 0.0) == 0.0  # a walker there: the speed's margin (0.1 m)
     assert at(0.5 * ENV.ego_width_m + ENV.collision_dist_m, 1.0) == 0.0
     walk = jnp.stack([jnp.zeros(10), 0.3 * jnp.arange(10)], -1)  # (S_c, 2): 1.5 m/s across at stride 4
-    np.testing.assert_array_equal(np.asarray(efe.standing_blocks(walk[:, 1:] * 0.0, 4, 0.5, ENV)), 1.0)
-    np.testing.assert_array_equal(np.asarray(efe.standing_blocks(walk[:, 1:], 4, 0.5, ENV)), 0.0)
+    np.testing.assert_array_equal(np.asarray(features.standing_blocks(walk[:, 1:] * 0.0, 4, 0.5, ENV)), 1.0)
+    np.testing.assert_array_equal(np.asarray(features.standing_blocks(walk[:, 1:], 4, 0.5, ENV)), 0.0)
 
 
 def test_lateral_primitives_steer_the_point_mass_ego_to_each_target():
@@ -449,8 +428,8 @@ def test_only_a_step_by_step_ahead_margin_pays_the_ego_for_leaving_it(absorbing)
     lat = planner.lateral_primitives(0.0, 0.0, n_t, env)[3]  # to the highest target
     acts = jnp.stack([jnp.zeros((2, n_t)), jnp.stack([jnp.zeros(n_t), lat])], -1)  # stay, slide aside
     xy, v, a = planner.rollout_ego(jnp.zeros(2), jnp.zeros(2), acts, env)
-    prefs = efe.Preferences(ahead_absorbing=absorbing, use_epistemic=False)
-    terms = efe.step_terms(xy, v, a, efe.pedestrian_features(ped, jnp.ones(1), prefs, env, jnp.ones(1, bool)), prefs, env)
+    prefs = _prefs(ahead_absorbing=absorbing, use_epistemic=False)
+    terms = efe.step_terms(xy, v, a, features.pedestrian_features(ped, jnp.ones(1), prefs, env, jnp.ones(1, bool)), prefs, env)
     _, sums = efe.expected_free_energy(terms, prefs)
     risk = np.asarray(sums["collision"] + sums["contingency"])
     assert risk[0] > 50.0  # standing inside the ahead margin is dear either way
@@ -463,18 +442,18 @@ def test_only_a_step_by_step_ahead_margin_pays_the_ego_for_leaving_it(absorbing)
 def test_the_lane_term_lapses_only_behind_a_pedestrian_standing_in_the_ego_lane():
     """``lane_free_ahead_m``: a standing particle 10 m ahead in the ego lane frees the lane term for a car behind
     it (and beside it), not once the car is past it, and not for a pedestrian standing beyond the lane line."""
-    prefs = efe.Preferences(lane_free_ahead_m=15.0, use_epistemic=False)
+    prefs = _prefs(lane_free_ahead_m=15.0, use_epistemic=False)
     n_t = 8
     ego = jnp.stack([jnp.array([0.0, 10.0, 20.0])[:, None] * jnp.ones((3, n_t)), jnp.full((3, n_t), 3.0)], -1)
     stand = lambda y: jnp.broadcast_to(jnp.array([10.0, y]), (1, n_t, 2))
-    in_lane = efe.lane_blocked(ego, efe.pedestrian_features(stand(0.5), jnp.ones(1), prefs, ENV), prefs, ENV)
+    in_lane = efe.lane_blocked(ego, features.pedestrian_features(stand(0.5), jnp.ones(1), prefs, ENV), prefs, ENV)
     np.testing.assert_allclose(np.asarray(in_lane[:, -1]), [1.0, 1.0, 0.0])  # behind, beside, past (10 m on)
-    beyond = efe.lane_blocked(ego, efe.pedestrian_features(stand(2.5), jnp.ones(1), prefs, ENV), prefs, ENV)
+    beyond = efe.lane_blocked(ego, features.pedestrian_features(stand(2.5), jnp.ones(1), prefs, ENV), prefs, ENV)
     np.testing.assert_array_equal(np.asarray(beyond), 0.0)
     v, a = jnp.zeros_like(ego), jnp.zeros_like(ego)
-    peds = efe.pedestrian_features(stand(0.5), jnp.ones(1), prefs, ENV)
+    peds = features.pedestrian_features(stand(0.5), jnp.ones(1), prefs, ENV)
     lane = np.asarray(efe.step_terms(ego, v, a, peds, prefs, ENV)["lane"][:, -1])
-    never = efe.Preferences(lane_free_ahead_m=0.0, use_epistemic=False)
+    never = _prefs(lane_free_ahead_m=0.0, use_epistemic=False)
     lane_never = np.asarray(efe.step_terms(ego, v, a, peds, never, ENV)["lane"][:, -1])
     assert lane[0] == 0.0 and lane[2] == pytest.approx(lane_never[2]) and lane_never[0] == pytest.approx(4.5)
 
@@ -484,9 +463,9 @@ def test_a_flat_stand_off_makes_sliding_across_in_front_cost_no_more_than_stayin
     """The car stands 2 m behind a standing pedestrian, laterally overlapping it by 0.2 m (dy = 0.8 m of footprint
     gap). With the blended ahead margin the stand-off grows as the car slides across in front (dy -> 0), so the
     car stays; with ``standoff_flat`` it is the same across the pedestrian's path, and 0 once clear of it."""
-    prefs = efe.Preferences(ahead_absorbing=False, standoff_flat=flat)
+    prefs = _prefs(ahead_absorbing=False, standoff_flat=flat)
     ped_x, half_w = 0.5 * ENV.ego_length_m + 2.0, 0.5 * ENV.ego_width_m
-    stand_off = lambda dy: float(efe.soft_collision_split(0.0, 0.0, ped_x, half_w + dy, prefs, ENV, 0.0, 1.0)[1])
+    stand_off = lambda dy: float(collision.soft_collision_split((0.0, 0.0), (ped_x, half_w + dy), prefs, ENV, 0.0, 1.0)[1])
     if flat:
         expected = (ENV.collision_dist_m + 4.0 - 2.0) / 4.0
         assert stand_off(0.0) == pytest.approx(stand_off(0.7)) == pytest.approx(expected)

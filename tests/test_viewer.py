@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from aifdrive.agents import efe, explain
+from aifdrive.agents import explain, preferences
 from aifdrive.cli import app
 from aifdrive.evaluation import trace
 from aifdrive.viz import viewer
@@ -77,12 +77,12 @@ def test_the_page_of_a_real_episode_follows_its_trace(runs, browser, tmp_path):
     ds = page.evaluate("Object.assign({}, document.getElementById('scene').dataset)")
     assert (float(ds["egoXM"]), float(ds["egoYM"])) == pytest.approx((rows[k]["ego_x_m"], rows[k]["ego_y_m"]), abs=1e-3)
     assert pixel(page, ds["egoPx"]) == EGO_RGB  # the ego is drawn where the page says
-    for name in efe.TERMS:  # the drawn terms are the trace's (2 decimals on the page)
+    for name in preferences.TERMS:  # the drawn terms are the trace's (2 decimals on the page)
         assert float(page.inner_text(f"#efe-chosen-{name}")) == pytest.approx(rows[k][f"efe_{name}"], abs=6e-3)
         assert float(page.inner_text(f"#efe-runner-{name}")) == pytest.approx(rows[k][f"runner_up_efe_{name}"], abs=6e-3)
     r = rows[k]
-    want = explain.sentence(r["action_lon_mps2"], {n: r[f"efe_{n}"] for n in efe.TERMS},
-                            {n: r[f"runner_up_efe_{n}"] for n in efe.TERMS}, r["runner_up_lon_mps2"], r["hidden_share"])  # fmt: skip
+    want = explain.sentence(r["action_lon_mps2"], {n: r[f"efe_{n}"] for n in preferences.TERMS},
+                            {n: r[f"runner_up_efe_{n}"] for n in preferences.TERMS}, r["runner_up_lon_mps2"], r["hidden_share"])  # fmt: skip
     assert page.inner_text("#why") == want
     page.keyboard.press("ArrowLeft")
     assert page.evaluate("window.viewer.step") == k - 1

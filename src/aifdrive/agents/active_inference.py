@@ -19,7 +19,9 @@ import jax.numpy as jnp
 
 from aifdrive import config
 from aifdrive.agents import belief as belief_lib
-from aifdrive.agents import efe, hypotheses, planner
+from aifdrive.agents import detections
+from aifdrive.agents import prior
+from aifdrive.agents import efe, hypotheses, planner, preferences
 from aifdrive.agents import explain as explain_lib
 from aifdrive.agents.base import Agent
 from aifdrive.world import scenario
@@ -28,25 +30,14 @@ from aifdrive.world.params import EnvParams
 
 @dataclass(frozen=True)
 class AIFParams:
-    """Everything the agent assumes and every knob it has; sub-parameters are pytrees themselves.
-
-    The pedestrian terms run on a 0.6 s grid (``ped_term_stride`` = 6, ``epistemic_stride`` = 12), coarser than the
-    open-loop planners' 0.4 s: the contingency's pair work is about three open-loop evaluations, and at 0.6 s a
-    step fits the paper's time budget while the ego below 10.8 m/s cannot skip the 6.5 m zone where o_c = 1
-    between two checks (at 12 m/s it skips 0.7 m of it, but not the 8.5 m where the full-speed margin's o_c > 0);
-    the lateral primitives crawl at 1.5 m/s, not 2 (docs/experiments.md, "Why a 0.6 s grid for our
-    agent?").
-
-    The agent prefers 12 m/s (``desired_speed_mps``; the shared default, 10 m/s, is the paper's start speed) and prices
-    a collision at -175 nats (``collision_log_prob``, -100 shared): the paper's agent, its belief decayed, speeds up
-    past 12.5 m/s (its figure 4), and the dearer collision keeps the collision rate where the faster drive would
-    raise it (docs/experiments.md, "What speed and collision price for our agent?")."""
+    """Everything the agent assumes and every knob it has; sub-parameters are pytrees themselves. Every default is
+    a field default of its sub-parameter's dataclass (``BeliefParams``, ``PlannerParams``, ``Preferences``,
+    ``HypothesisParams``); the paper's open-loop planner is the preset ``OPEN_LOOP``."""
 
     env: EnvParams = field(default_factory=EnvParams)
     belief: belief_lib.BeliefParams = field(default_factory=belief_lib.BeliefParams)
-    planner: planner.PlannerParams = field(default_factory=lambda: planner.PlannerParams(crawl_speed_mps=1.5))
-    prefs: efe.Preferences = field(default_factory=lambda: efe.Preferences(
-        ped_term_stride=6, epistemic_stride=12, desired_speed_mps=12.0, collision_log_prob=-175.0))
+    planner: planner.PlannerParams = field(default_factory=planner.PlannerParams)
+    prefs: preferences.Preferences = field(default_factory=preferences.Preferences)
     hyp: hypotheses.HypothesisParams = field(default_factory=hypotheses.HypothesisParams)
 
     def to_dict(self) -> dict:
@@ -67,14 +58,13 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
 
 # The overrides that give the paper's open-loop planner: observation-aware planning, the settle rule and the noise
 # reading off, and every passing option at its off value, on the open-loop planners' 0.4 s grid, with that planner's
-# filter (measurement noise 0.2 m; docs/model.md) and the shared preferences' speed and collision price. With the
-# heading-limited ego (world ego_point_mass=False) its actions are those of the planner before any of these
-# existed, bit for bit (tests/test_planner.py).
+# filter (measurement noise 0.2 m; docs/model.md) and the paper's speed and collision price (PAPER_PREFERENCES); its
+# behaviour is tested in scripted situations (tests/test_behaviour.py).
 OPEN_LOOP = dict(observation_aware=False, settle_s=0.0, lateral_primitive_share=0.0, crawl_speed_mps=0.0,
                  surge_until_settled=False, ahead_absorbing=True, lane_free_ahead_m=0.0, settled_rollout_factor=1.0,
-                 standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25, ped_term_stride=4,
-                 epistemic_stride=8, reverse_max_speed_mps=0.0, runner_speed_mps=0.0, returner_speed_mps=0.0,
-                 meas_std_m=0.2, noise_window=0, desired_speed_mps=10.0, collision_log_prob=-100.0)  # fmt: skip
+                 standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25, reverse_max_speed_mps=0.0,
+                 runner_speed_mps=0.0, returner_speed_mps=0.0, meas_std_m=0.2, noise_window=0,
+                 **preferences.PAPER_PREFERENCES)  # fmt: skip
 
 
 class AIFState(NamedTuple):
@@ -83,17 +73,17 @@ class AIFState(NamedTuple):
     step: jax.Array  # int
     still_xy_m: jax.Array  # (2,) where the pedestrian's current standing began (belief.settle)
     standing_s: jax.Array  # () how long it has been seen standing there
-    noise: belief_lib.NoiseTrack  # the sensor's noise read from the detections (belief.adapt_noise)
+    noise: detections.NoiseTrack  # the sensor's noise read from the detections (belief.adapt_noise)
 
 
 def init(key, params: AIFParams) -> AIFState:
     return AIFState(
-        belief=belief_lib.init(key, params.env, params.belief),
+        belief=prior.init(key, params.env, params.belief),
         plan_mps2=jnp.zeros((params.planner.horizon, 2), jnp.float32),
         step=jnp.array(0, jnp.int32),
         still_xy_m=jnp.zeros(2, jnp.float32),
         standing_s=jnp.zeros((), jnp.float32),
-        noise=belief_lib.init_noise_track(params.belief),
+        noise=detections.init_noise_track(params.belief),
     )
 
 
@@ -116,20 +106,21 @@ class _Step(NamedTuple):
 def _step(key, state: AIFState, obs, params: AIFParams) -> _Step:
     k_upd, k_inj, k_roll, k_plan = jax.random.split(key, 4)
     env, pp = params.env, params.planner
-    noise, bp = belief_lib.adapt_noise(state.noise, obs, env, params.belief)
-    still_xy, standing_s, bp = belief_lib.settle(state.still_xy_m, state.standing_s, obs, env, bp)
+    noise, bp = detections.adapt_noise(state.noise, obs, env, params.belief)
+    still_xy, standing_s, bp = detections.settle(state.still_xy_m, state.standing_s, obs, env, bp)
     bel = belief_lib.update(k_upd, state.belief, obs, env, bp)
     ego_xy, ego_v = obs[0:2], obs[2:4]
     # B'_t: the planner's temporary copy with injected maneuvers; the belief itself is untouched
     maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], params.hyp)
     seen_now = scenario.visible(ego_xy, bel.mean[:, :2], env)
-    ped_xy = hypotheses.rollout_particles(k_roll, bel, maneuver, onset_s, pp.horizon, params.hyp, params.belief, env,
-                                          seen_now, belief_lib.settled(standing_s, params.belief))  # fmt: skip
+    imagined = hypotheses.Imagined(maneuver, onset_s, seen_now, detections.settled(standing_s, params.belief))
+    speeds = hypotheses.maneuver_speeds(k_roll, bel, imagined, params.hyp)
+    ped_xy = hypotheses.rollout_particles(bel, speeds, pp.horizon, params.belief, env)
     ped_weight = jnp.exp(bel.log_w) * bel.z
     expected = maneuver == hypotheses.NORMAL
-    res, terms, planned_xy = planner.plan_step(
-        k_plan, state.plan_mps2, ego_xy, ego_v, ped_xy, ped_weight, pp, params.prefs, env, seen_now, expected,
-    )
+    peds = planner.Pedestrians(ped_xy, ped_weight, seen_now, expected)
+    res, terms, planned_xy = planner.plan_step(k_plan, planner.Ego(ego_xy, ego_v, state.plan_mps2), peds, pp,
+                                               params.prefs, env)  # fmt: skip
     info = {
         "presence_belief": belief_lib.presence_probability(bel),
         "particles_xy": bel.mean[:, :2],
@@ -160,8 +151,8 @@ def explain(key, state: AIFState, obs, params: AIFParams):
     (``particles_crossing``) and the share of the z=1 weight in the truck's shadow (``hidden_share``). The
     same action as ``act``; ``aifdrive bench`` times ``act``, so this scoring stays off the benchmarked step."""
     s = _step(key, state, obs, params)
-    cost_fn = planner.plan_costs(s.ego_xy_m, s.ego_v_mps, s.ped_xy_m, s.ped_weight, params.prefs, params.env,
-                                 s.seen_now, s.expected)
+    peds = planner.Pedestrians(s.ped_xy_m, s.ped_weight, s.seen_now, s.expected)
+    cost_fn = planner.plan_costs(planner.Ego(s.ego_xy_m, s.ego_v_mps), peds, params.prefs, params.env)
     alt = explain_lib.alternatives(s.plan, cost_fn, s.ego_xy_m, s.ego_v_mps, params.env, N_TOP)
     w = s.ped_weight
     info = {

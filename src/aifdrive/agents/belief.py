@@ -18,13 +18,13 @@ One filter step, ``update(key, belief, obs, env_params, bparams)``, is ``predict
 5. ``kalman_update`` of the particles that explain the detection;
 6. ``normalise``; ``resample`` systematically (when the ESS is low, and whenever births enter).
 
-Everything is a pure function of explicit pytrees; PRNG keys are passed in. ``docs/model.md`` (section
-"Belief") gives the model, every default and the reason for it.
+B_0 is ``prior.init``; the sensor noise and the standing time read from the detections, which set fields of
+``BeliefParams`` for a step, are in ``detections``. Everything is a pure function of explicit pytrees; PRNG keys
+are passed in. ``docs/model.md`` (section "Belief") gives the model, every default and the reason for it.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -32,7 +32,8 @@ import jax
 import jax.numpy as jnp
 
 from aifdrive import config
-from aifdrive.agents.filtering import condition_on_position, effective_sample_size, indices_with_births, kalman_predict
+from aifdrive.agents.filtering import (Conditioned, condition_on_position, effective_sample_size, indices_with_births,
+                                       kalman_predict)
 from aifdrive.config import ranged
 from aifdrive.world import geometry
 from aifdrive.world import scenario
@@ -194,62 +195,8 @@ def anchor_cov(bparams: BeliefParams):
     return jnp.diag(s**2).astype(jnp.float32)
 
 
-def hiding_region(env_params: EnvParams, bparams: BeliefParams):
-    """(lo (2,), hi (2,)) of the prior's box: behind the truck's far end, over its lateral extent."""
-    c, s = scenario.occluder(env_params)
-    lo = jnp.stack([c[0] + 0.5 * s[0], c[1] - 0.5 * s[1]])
-    hi = jnp.stack([c[0] + 0.5 * s[0] + bparams.hide_depth_m, c[1] + 0.5 * s[1]])
-    return lo, hi
 
-
-def fallback_hiding_place(env_params: EnvParams):
-    """(2,) a point just behind the middle of the truck's far face: hidden from anywhere before it."""
-    c, s = scenario.occluder(env_params)
-    return jnp.stack([c[0] + 0.5 * s[0] + 0.05, c[1]])
-
-
-def sample_anchors(key, n: int, ego_xy_m, env_params: EnvParams, bparams: BeliefParams):
-    """n hiding places (n, 2): uniform over ``hiding_region`` restricted to points hidden from ``ego_xy_m``.
-
-    Rejection with ``prior_candidates`` candidates per particle (the first hidden one is kept); a
-    particle whose candidates are all visible takes ``fallback_hiding_place``.
-    """
-    return _anchors_from_uniform(jax.random.uniform(key, (n, bparams.prior_candidates, 2)), ego_xy_m, env_params, bparams)
-
-
-def _anchors_from_uniform(u, ego_xy_m, env_params: EnvParams, bparams: BeliefParams):
-    """``sample_anchors`` given its U(0, 1) draws u (n, C, 2)."""
-    lo, hi = hiding_region(env_params, bparams)
-    cand = lo + u * (hi - lo)
-    hidden = ~scenario.visible(ego_xy_m, cand, env_params)  # (n, C)
-    first = jnp.argmax(hidden, axis=1)
-    pick = jnp.take_along_axis(cand, first[:, None, None], axis=1)[:, 0]
-    return jnp.where(jnp.any(hidden, axis=1)[:, None], pick, fallback_hiding_place(env_params))
-
-
-def init(key, env_params: EnvParams, bparams: BeliefParams, ego_xy_m=None) -> Belief:
-    """B_0: z ~ Bernoulli(b0), drawn systematically (exactly floor or ceil of b0 N particles have z=1,
-    E = b0 N; the anchors are i.i.d., so which indices carry z=1 does not matter), anchors from the
-    prior (hidden from ``ego_xy_m``, default the ego's start), mean = anchor, equal weights."""
-    n, c = bparams.n_particles, bparams.prior_candidates
-    u = jax.random.uniform(key, (n * (2 * c + 1) + 1,))  # one draw: random draws dominate CPU compile time
-    if ego_xy_m is None:
-        ego_xy_m = jnp.array([env_params.ego_x0_m, env_params.ego_y0_m], jnp.float32)
-    z = ((jnp.arange(n) + u[-1]) / n < bparams.b0).astype(jnp.float32)
-    xy = _anchors_from_uniform(u[n : n * (2 * c + 1)].reshape(n, c, 2), ego_xy_m, env_params, bparams)
-    anchor = jnp.concatenate([xy, jnp.zeros((n, 2))], axis=1).astype(jnp.float32)
-    return Belief(
-        log_w=jnp.full((n,), -math.log(n), jnp.float32),
-        z=z,
-        mean=anchor,
-        cov=jnp.broadcast_to(anchor_cov(bparams), (n, 4, 4)),
-        anchor=anchor,
-        crossing=jnp.zeros((n,), bool),
-        cross_speed_mps=_speed_from_uniform(u[:n], bparams),
-    )
-
-
-def _speed_from_uniform(u, bparams: BeliefParams):
+def speed_from_uniform(u, bparams: BeliefParams):
     """U(0, 1) draws -> crossing speeds ~ U(cross_speed_lo, cross_speed_hi)."""
     return bparams.cross_speed_lo_mps + u * (bparams.cross_speed_hi_mps - bparams.cross_speed_lo_mps)
 
@@ -263,7 +210,7 @@ def sample_behaviour(key, crossing, cross_speed_mps, bparams: BeliefParams, env_
     onset = ~crossing & (u[0] < p(bparams.hazard_per_s))
     stop = crossing & (u[1] < p(bparams.stop_hazard_per_s))
     turn = crossing & ~stop & (u[2] < p(bparams.turn_hazard_per_s))
-    new_speed = _speed_from_uniform(u[3], bparams)
+    new_speed = speed_from_uniform(u[3], bparams)
     speed = jnp.where(onset, new_speed, jnp.where(turn, -cross_speed_mps, cross_speed_mps))
     crossing = (crossing | onset) & ~stop
     # a standing particle keeps the (positive) speed it would cross at: the planner imagines its onset
@@ -360,7 +307,7 @@ def _births(u, y, bparams: BeliefParams):
         cov=jnp.broadcast_to(cov.astype(jnp.float32), (n_b, 4, 4)),
         anchor=jnp.broadcast_to(anchor, (n_b, 4)),
         crossing=jnp.arange(n_b) % 2 == 0,
-        cross_speed_mps=_speed_from_uniform(u, bparams),
+        cross_speed_mps=speed_from_uniform(u, bparams),
     )
 
 
@@ -373,22 +320,22 @@ class CorrectionInfo(NamedTuple):
     resampled: jax.Array  # bool
 
 
-def log_likelihood(belief: Belief, o_p_pred, ll_kf, maha, o: Obs, env_params: EnvParams, bparams: BeliefParams):
+def log_likelihood(belief: Belief, o_p_pred, cond: Conditioned, o: Obs, env_params: EnvParams, bparams: BeliefParams):
     """The Bernoulli filter's likelihood for at most one detection (Ristic et al. 2013), log (N,), up to a
     factor common to all particles; and, per particle, P(the detection is its own pedestrian, not clutter) (N,).
 
     z=1: no detection 1 - p_D(x); a detection kappa (1 - p_D(x)) + p_D(x) N(x; H mean, S).
     z=0: no detection 1; a detection kappa (it is clutter). A detection also weighs P(o_c | s').
     Divided by kappa this is (1 - p_D) + p_D g / kappa: a detection is weighed between "mine" and
-    clutter, so no single detection can move the whole belief. ``o_p_pred`` (N,) = z & in view;
-    ``ll_kf`` (N,) is log N(x; H mean, S), ``maha`` (N,) its squared Mahalanobis distance: outside the
+    clutter, so no single detection can move the whole belief. ``o_p_pred`` (N,) = z & in view; ``cond``
+    the particles conditioned on the detection (``cond.log_lik`` = log N(x; H mean, S)): outside the
     validation gate (``gate_sigma``) g is 0, so a detection no model noise explains never drags a particle's
     kinematics (at the default sensor, a 10-sigma detection is clutter with odds above e^30 anyway)."""
     is_z = belief.z > 0.5
     p_d = detection_probability(o_p_pred, bparams)
     log_kappa = log_clutter_intensity(bparams)
-    in_gate = maha <= bparams.gate_sigma**2
-    ll_mine = jnp.where(in_gate, _log(p_d) + ll_kf, 2.0 * _LOG_FLOOR)
+    in_gate = cond.maha <= bparams.gate_sigma**2
+    ll_mine = jnp.where(in_gate, _log(p_d) + cond.log_lik, 2.0 * _LOG_FLOOR)
     ll_det_z1 = jnp.logaddexp(_log(1.0 - p_d) + log_kappa, ll_mine)
     pred_coll = is_z & _collides(belief.mean[:, :2], o.ego_xy_m, env_params)
     ll_det = jnp.where(is_z, ll_det_z1, log_kappa) + _collision_log_lik(pred_coll, o.o_c, bparams)
@@ -422,17 +369,25 @@ def birth_log_evidence(o: Obs, env_params: EnvParams, bparams: BeliefParams):
     return log_birth, (bparams.birth_prob > 0) & (p_d > 0)
 
 
-def resample(u0, u_birth, belief: Belief, log_own, log_birth, use_birth, y, bparams: BeliefParams) -> Belief:
-    """Systematic resampling of a normalised belief (offset u0); with births (``use_birth``, one per
-    draw in u_birth (n_b,)), born at the measurement y (2,) into the last n_b slots
-    (``filtering.indices_with_births``; log_own, log_birth: the two evidences)."""
+class Birth(NamedTuple):
+    """A birth at a detection: its log evidence (``birth_log_evidence``), whether it enters, where (2,)."""
+
+    log_evidence: jax.Array
+    use: jax.Array  # () bool
+    y_m: jax.Array
+
+
+def resample(u0, u_birth, belief: Belief, log_own, birth: Birth, bparams: BeliefParams) -> Belief:
+    """Systematic resampling of a normalised belief (offset u0); with a birth (``birth.use``, one per draw in
+    u_birth (n_b,)) born at the measurement into the last n_b slots (``filtering.indices_with_births``;
+    log_own: the evidence of the particles)."""
     n, n_b = belief.log_w.shape[0], u_birth.shape[0]
-    idx, log_w = indices_with_births(u0, belief.log_w, n_b, log_own, log_birth, use_birth)
+    idx, log_w = indices_with_births(u0, belief.log_w, n_b, log_own, birth.log_evidence, birth.use)
     res = jax.tree.map(lambda a: a[idx], belief)._replace(log_w=log_w)
     if n_b == 0:
         return res
-    born = _births(u_birth, y, bparams)._replace(log_w=log_w[n - n_b:])
-    return jax.tree.map(lambda a, b: a.at[n - n_b:].set(jnp.where(use_birth, b, a[n - n_b:])), res, born)
+    born = _births(u_birth, birth.y_m, bparams)._replace(log_w=log_w[n - n_b:])
+    return jax.tree.map(lambda a, b: a.at[n - n_b:].set(jnp.where(birth.use, b, a[n - n_b:])), res, born)
 
 
 def correct(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams) -> Belief:
@@ -448,11 +403,10 @@ def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: 
     o_p_pred, o_r = predicted_observation(belief, o.ego_xy_m, env_params)
     # a reset particle moves to its anchor, hidden like the position it leaves (o_r = 0): o_p_pred stands
     bel, reset = conditional_reset(belief, o.o_p, o_r, bparams)
-    mean_c, cov_c, ll_kf, maha = condition_on_position(bel.mean, bel.cov, o.ped_xy_m, observation_matrices(bparams)[1],
-                                                 bparams.latency_s)  # fmt: skip
-    ll, p_own = log_likelihood(bel, o_p_pred, ll_kf, maha, o, env_params, bparams)
+    cond = condition_on_position(bel.mean, bel.cov, o.ped_xy_m, observation_matrices(bparams)[1], bparams.latency_s)
+    ll, p_own = log_likelihood(bel, o_p_pred, cond, o, env_params, bparams)
     # the z=1 particles that the sampled association (own pedestrian vs clutter) gives the detection to
-    bel = kalman_update(bel, mean_c, cov_c, o.o_p & (bel.z > 0.5) & (u[:n] < p_own))
+    bel = kalman_update(bel, cond.mean, cond.cov, o.o_p & (bel.z > 0.5) & (u[:n] < p_own))
     bel, log_own = normalise(bel, ll)
     ess = effective_sample_size(bel.log_w)
     log_birth, can_birth = birth_log_evidence(o, env_params, bparams)
@@ -460,101 +414,9 @@ def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: 
     birth_share = jnp.where(use_birth, jnp.exp(log_birth - jnp.logaddexp(log_own, log_birth)), 0.0)
     # systematic resampling at low ESS and whenever births enter
     resampled = (ess < bparams.resample_ess_frac * n) | use_birth
-    res = resample(u[-1], u[n:n + n_b], bel, log_own, log_birth, use_birth, o.ped_xy_m, bparams)
+    res = resample(u[-1], u[n:n + n_b], bel, log_own, Birth(log_birth, use_birth, o.ped_xy_m), bparams)
     out = jax.tree.map(lambda r, k: jnp.where(resampled, r, k), res, bel)
     return out, CorrectionInfo(jnp.sum(reset), ess, birth_share, resampled)
-
-
-class NoiseTrack(NamedTuple):
-    """The sensor's position noise as read from the detections so far (``adapt_noise``)."""
-
-    last_xy_m: jax.Array  # (2, 2) the last two detections in view, newest first
-    n_run: jax.Array  # () consecutive steps with a detection in view, capped at 2
-    d_window_m: jax.Array  # (W,) the last W values of |y_t - 2 y_t-1 + y_t-2| over such runs, newest first; inf: none yet
-
-
-def init_noise_track(bparams: BeliefParams) -> NoiseTrack:
-    return NoiseTrack(jnp.zeros((2, 2), jnp.float32), jnp.zeros((), jnp.float32),
-                      jnp.full((bparams.noise_window,), jnp.inf, jnp.float32))  # fmt: skip
-
-
-# |y_t - 2 y_t-1 + y_t-2| of a pedestrian at constant velocity is Rayleigh with scale sqrt(6) sigma (each detection's
-# noise counted once, twice and once): its median is sqrt(12 ln 2) sigma
-_MEDIAN_PER_SIGMA = math.sqrt(12.0 * math.log(2.0))
-
-
-def seen_in_view(obs, env_params: EnvParams, bparams: BeliefParams):
-    """obs (10,) carries a detection where the sensor model could see a pedestrian (() bool); one in the
-    truck's shadow is clutter to it where ``p_detect_hidden`` = 0."""
-    o = split_obs(obs)
-    in_view = scenario.visible(o.ego_xy_m, o.ped_xy_m, env_params)
-    return o.o_p & (detection_probability(in_view, bparams) > 0)
-
-
-def window_median(values):
-    """Median of the finite entries of ``values`` (W,) (inf marks an empty slot), inf when there are none."""
-    n = jnp.sum(jnp.isfinite(values))
-    ordered = jnp.sort(values)
-    lo, hi = jnp.maximum((n - 1) // 2, 0), jnp.maximum(n // 2, 0)
-    return jnp.where(n > 0, 0.5 * (ordered[lo] + ordered[hi]), jnp.inf)
-
-
-def _read_std_m(d_window_m, bparams: BeliefParams):
-    """The step's position noise: the larger of the told one and the one the window's median reads (the told one
-    while the window is empty)."""
-    read_m = jnp.nan_to_num(window_median(d_window_m), posinf=0.0) / _MEDIAN_PER_SIGMA
-    return jnp.maximum(bparams.meas_std_m, read_m)
-
-
-def adapt_noise(track: NoiseTrack, obs, env_params: EnvParams, bparams: BeliefParams):
-    """Read the sensor's position noise from the detections: the median of the last ``noise_window`` second
-    differences of consecutive detections in view, a statistic that the pedestrian's (near constant) velocity
-    leaves out; one beyond the validation gate (``gate_sigma`` of its std at the noise read so far) is a
-    phantom's and is left out too. Returns (NoiseTrack, BeliefParams whose ``meas_std_m``
-    is the larger of the told one and the read one); with ``noise_window`` = 0 the told one."""
-    if bparams.noise_window == 0:
-        return track, bparams
-    y = split_obs(obs).ped_xy_m
-    seen = seen_in_view(obs, env_params, bparams)
-    d_m = jnp.linalg.norm(y - 2.0 * track.last_xy_m[0] + track.last_xy_m[1])
-    # the validation gate (gate_sigma) on the second difference, whose std is sqrt(6) sigma: a jump beyond it is
-    # a phantom's, not the sensor's noise
-    valid = seen & (track.n_run >= 2) & (d_m <= bparams.gate_sigma * math.sqrt(6.0) * _read_std_m(track.d_window_m, bparams))
-    window = jnp.where(valid, jnp.concatenate([d_m[None], track.d_window_m[:-1]]), track.d_window_m)
-    track = NoiseTrack(
-        last_xy_m=jnp.where(seen, jnp.stack([y, track.last_xy_m[0]]), track.last_xy_m),
-        n_run=jnp.where(seen, jnp.minimum(track.n_run + 1.0, 2.0), 0.0),
-        d_window_m=window,
-    )
-    return track, bparams.replace(meas_std_m=_read_std_m(window, bparams))
-
-
-def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefParams):
-    """How long the pedestrian has been seen standing, and the onset hazard that follows (semi-Markov:
-    a pedestrian who has stood in view for ``settle_s`` has settled and resumes at ``settled_hazard_per_s``).
-    Standing = detected within ``settle_radius_m``, or the sensor model's 3 ``meas_std_m`` if wider, of the
-    mean of the detections since the current standing began; a detection elsewhere in view starts a new
-    standing. A step without a detection in view (a miss, or a detection from the truck's shadow, which the
-    sensor model calls clutter where ``p_detect_hidden`` = 0) leaves the count as it is. still_xy_m (2,),
-    standing_s () the previous step's; obs (10,). Returns (still_xy_m, standing_s, BeliefParams with the
-    hazard to use); with ``settle_s`` = 0 nothing is tracked and the hazard stays ``hazard_per_s``."""
-    if bparams.settle_s <= 0:
-        return still_xy_m, standing_s, bparams
-    o = split_obs(obs)
-    seen = seen_in_view(obs, env_params, bparams)
-    radius_m = jnp.maximum(bparams.settle_radius_m, 3.0 * bparams.meas_std_m)
-    near = jnp.linalg.norm(o.ped_xy_m - still_xy_m) < radius_m
-    n_seen = jnp.round(standing_s / env_params.dt_s) + 1.0  # detections in the running mean still_xy_m
-    mean_xy = still_xy_m + (o.ped_xy_m - still_xy_m) / (n_seen + 1.0)
-    standing_s = jnp.where(seen, jnp.where(near, standing_s + env_params.dt_s, 0.0), standing_s)
-    still_xy_m = jnp.where(seen, jnp.where(near, mean_xy, o.ped_xy_m), still_xy_m)
-    hazard = jnp.where(settled(standing_s, bparams), bparams.settled_hazard_per_s, bparams.hazard_per_s)
-    return still_xy_m, standing_s, bparams.replace(hazard_per_s=hazard)
-
-
-def settled(standing_s, bparams: BeliefParams):
-    """The pedestrian has settled (``settle``): seen standing for ``settle_s`` (never with ``settle_s`` = 0)."""
-    return (bparams.settle_s > 0) & (standing_s >= bparams.settle_s)
 
 
 def update(key, belief: Belief, obs, env_params: EnvParams, bparams: BeliefParams) -> Belief:

@@ -13,7 +13,7 @@ from typing import Mapping, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from aifdrive.agents import efe, planner
+from aifdrive.agents import planner, preferences
 from aifdrive.world.params import EnvParams
 
 DECISIONS = ("brakes", "holds its speed", "speeds up")
@@ -37,7 +37,7 @@ class Alternatives(NamedTuple):
     runner_up_xy_m: jax.Array  # (T, 2)
     runner_up_action_mps2: jax.Array  # (2,) its first action
     runner_up_cost: jax.Array  # () its G
-    runner_up_terms: dict  # name -> () its discounted terms (``efe.TERMS``)
+    runner_up_terms: dict  # name -> () its discounted terms (``preferences.TERMS``)
 
 
 def alternatives(res: planner.PlanResult, cost_fn, ego_xy_m, ego_v_mps, env: EnvParams, n_top: int) -> Alternatives:
@@ -56,9 +56,9 @@ def alternatives(res: planner.PlanResult, cost_fn, ego_xy_m, ego_v_mps, env: Env
 
 
 def term_gaps(chosen: Mapping[str, float], runner_up: Mapping[str, float]) -> dict:
-    """What each named term adds to G of the runner-up over G of the chosen plan (nats; sign as in ``efe.TERMS``):
+    """What each named term adds to G of the runner-up over G of the chosen plan (nats; sign as in ``preferences.TERMS``):
     > 0 favours the chosen plan. Their sum is G(runner-up) - G(chosen)."""
-    return {k: sign * (float(runner_up[k]) - float(chosen[k])) for k, sign in efe.TERMS.items()}
+    return {k: sign * (float(runner_up[k]) - float(chosen[k])) for k, sign in preferences.TERMS.items()}
 
 
 def sentence(lon_mps2: float, chosen: Mapping[str, float], runner_up: Mapping[str, float], runner_up_lon_mps2: float,

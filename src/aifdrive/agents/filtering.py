@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -38,13 +40,21 @@ def kalman_condition(mean, cov, y, H, R):
     return mean + K @ r, cov_new, ll
 
 
-def condition_on_position(mean, cov, y, R, lag_s=0.0):
+class Conditioned(NamedTuple):
+    """States conditioned on one position measurement, and how well each explains it."""
+
+    mean: jax.Array  # (N, 4)
+    cov: jax.Array  # (N, 4, 4)
+    log_lik: jax.Array  # (N,) log N(y; H mean, S)
+    maha: jax.Array  # (N,) squared Mahalanobis distance of the innovation
+
+
+def condition_on_position(mean, cov, y, R, lag_s=0.0) -> Conditioned:
     """``kalman_condition`` of (x, y, vx, vy) states on a position measured ``lag_s`` ago
     (H = [I2, -lag_s I2]: constant velocity over the lag; 0 gives the position), with the 2 x 2 solve
     written out (fast under vmap on a CPU).
 
-    Batched: mean (N, 4), cov (N, 4, 4), y (2,), R (2, 2), lag_s scalar. Returns (mean, cov,
-    log-likelihood (N,), squared Mahalanobis distance of the innovation (N,)).
+    Batched: mean (N, 4), cov (N, 4, 4), y (2,), R (2, 2), lag_s scalar.
     """
     PHt = cov[:, :, :2] - lag_s * cov[:, :, 2:]  # (N, 4, 2)
     S = PHt[:, :2] - lag_s * PHt[:, 2:] + R
@@ -59,7 +69,7 @@ def condition_on_position(mean, cov, y, R, lag_s=0.0):
     cov_new = 0.5 * (cov_new + jnp.swapaxes(cov_new, -1, -2)) + _JITTER * jnp.eye(4, dtype=cov.dtype)
     maha = jnp.einsum("ni,nij,nj->n", r, S_inv, r)
     ll = -0.5 * (maha + jnp.log(det)) - _LOG_2PI
-    return mean + jnp.einsum("nij,nj->ni", K, r), cov_new, ll, maha
+    return Conditioned(mean + jnp.einsum("nij,nj->ni", K, r), cov_new, ll, maha)
 
 
 def effective_sample_size(log_w):

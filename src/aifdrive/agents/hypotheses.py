@@ -17,6 +17,7 @@ step and shared by all M candidates and K CEM iterations.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -50,7 +51,7 @@ class HypothesisParams:
                                          doc="rate at which a standing normal particle starts to cross in a rollout")
     settled_rollout_factor: float = ranged(0.1, 0.0, 1.0,
                                            doc="rollout_hazard_per_s is multiplied by this once the pedestrian has "
-                                               "settled (belief.settle)")
+                                               "settled (detections.settle)")
     standing_rollout_stands: bool = ranged(True, static=True,
                                            doc="True: a normal standing particle's rollout relaxes to rest until its "
                                                "onset (the filter's own standing model); False: it holds its filtered "
@@ -61,9 +62,9 @@ class HypothesisParams:
                                        doc="True: a standing particle the ego sees now may also dart out now (else it freezes)")
     surge_until_settled: bool = ranged(True, static=True,
                                        doc="True: a standing particle in view may still dart out now until the "
-                                           "pedestrian has settled (belief.settle); then its Surge freezes")
+                                           "pedestrian has settled (detections.settle); then its Surge freezes")
     settled_reverse: bool = ranged(False, static=True,
-                                   doc="True: a settled pedestrian (belief.settle) in view may still walk back now "
+                                   doc="True: a settled pedestrian (detections.settle) in view may still walk back now "
                                        "(else the Reverse of its standing particles in view freezes)")
     use_hypothesis_injection: bool = ranged(True, static=True)
 
@@ -107,20 +108,38 @@ def surge_speed(vy_mps, seen_now, hp: HypothesisParams, settled=True):
     return jnp.where(frozen, 0.0, dart)
 
 
-def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon: int, hp: HypothesisParams,
-                      bparams, env: EnvParams, seen_now, settled=False):  # fmt: skip
-    """Mean trajectories of every planning particle. Returns positions (N, T, 2) at steps 1..T.
-    ``seen_now`` (N,) bool: the particle's position is in the ego's view now; ``settled`` () bool: the
-    pedestrian has settled (``belief.settle``), so the Reverse of a standing particle in view freezes unless
-    ``settled_reverse``.
+class Imagined(NamedTuple):
+    """What the planner imagines of each planning particle, and what it knows of it now."""
+
+    maneuver: jax.Array  # (N,) int: NORMAL, SURGE, REVERSE or FREEZE (``inject``)
+    onset_s: jax.Array  # (N,) when the maneuver starts
+    seen_now: jax.Array  # (N,) bool: the particle's position is in the ego's view now
+    settled: jax.Array  # () bool: the pedestrian has settled (``detections.settle``)
+
+
+class Speeds(NamedTuple):
+    """Each particle's lateral target speeds over a rollout [m/s], (N,) each (``maneuver_speeds``)."""
+
+    maneuver: jax.Array
+    onset_s: jax.Array
+    wait_s: jax.Array  # a normal standing particle starts to cross after this
+    before_mps: jax.Array  # a normal particle's speed before then
+    after_mps: jax.Array  # and after
+    now_mps: jax.Array  # the filtered speed now (an injected particle's until its onset)
+    surge_mps: jax.Array
+    reverse_mps: jax.Array
+
+
+def maneuver_speeds(key, belief: belief_lib.Belief, imagined: Imagined, hp: HypothesisParams) -> Speeds:
+    """The lateral speeds of every planning particle's rollout (``rollout_particles``).
 
     Normal particles keep their filtered lateral velocity; a standing one starts crossing after an
-    Exp(rollout_hazard) waiting time (one draw per planning step); injected ones switch to their
-    maneuver at ``onset_s`` (a Reverse at no more than ``reverse_max_speed_mps``; a pedestrian seen running, faster
-    than ``runner_speed_mps``, does not turn back, and one seen walking back faster than ``returner_speed_mps``
-    does not set out again: the Reverse of its particles in view freezes).
-    """
-    n = belief.mean.shape[0]
+    Exp(rollout_hazard) waiting time (one draw per planning step; the hazard times ``settled_rollout_factor``
+    once the pedestrian has settled); injected ones switch to their maneuver at their onset (a Reverse at no
+    more than ``reverse_max_speed_mps``; a pedestrian seen running, faster than ``runner_speed_mps``, does not
+    turn back, and one seen walking back faster than ``returner_speed_mps`` does not set out again: the Reverse
+    of its particles in view freezes; so does a settled one's standing in view unless ``settled_reverse``)."""
+    n, seen_now, settled = belief.mean.shape[0], imagined.seen_now, imagined.settled
     hazard = hp.rollout_hazard_per_s * jnp.where(settled, hp.settled_rollout_factor, 1.0)
     wait_s = jax.random.exponential(key, (n,)) / jnp.maximum(hazard, 1e-9)
     vy_now = belief.mean[:, 3]
@@ -138,20 +157,29 @@ def rollout_particles(key, belief: belief_lib.Belief, maneuver, onset_s, horizon
     if not hp.settled_reverse:
         frozen = frozen | (settled & standing_in_view(vy_now, seen_now, hp))
     rev_speed = jnp.where(frozen, 0.0, rev_speed)
+    # normal: hold the filtered lateral velocity (constant velocity), until the rollout hazard makes a standing
+    # particle start to cross at its crossing speed. The filter's "has just started" flags are not used here: it
+    # spawns them at its hazard every step, and until they show motion they would send a fifth of the particles
+    # of any standing pedestrian across the lane.
+    before = jnp.where(~belief.crossing, 0.0, vy_now) if hp.standing_rollout_stands else vy_now
+    return Speeds(imagined.maneuver, imagined.onset_s, wait_s, before, jnp.abs(belief.cross_speed_mps), vy_now, surge,
+                  rev_speed)  # fmt: skip
+
+
+def rollout_particles(belief: belief_lib.Belief, speeds: Speeds, horizon: int, bparams, env: EnvParams):
+    """Mean trajectories of every planning particle at the lateral ``speeds`` (``maneuver_speeds``), under the
+    filter's mean dynamics. Returns positions (N, T, 2) at steps 1..T."""
+    n = belief.mean.shape[0]
+    maneuver = speeds.maneuver
 
     def body(mean, k):
         t_s = (k + 1) * env.dt_s
-        started = t_s >= onset_s
-        # normal: hold the filtered lateral velocity (constant velocity), until the rollout hazard makes a
-        # standing particle start to cross at its crossing speed. The filter's "has just started" flags are
-        # not used here: it spawns them at its hazard every step, and until they show motion they would
-        # send a fifth of the particles of any standing pedestrian across the lane.
-        before = jnp.where(~belief.crossing, 0.0, vy_now) if hp.standing_rollout_stands else vy_now
-        normal_speed = jnp.where(t_s >= wait_s, jnp.abs(belief.cross_speed_mps), before)
-        held = jnp.where(started, 0.0, vy_now)  # freeze after onset, hold before
+        started = t_s >= speeds.onset_s
+        normal_speed = jnp.where(t_s >= speeds.wait_s, speeds.after_mps, speeds.before_mps)
+        held = jnp.where(started, 0.0, speeds.now_mps)  # freeze after onset, hold before
         speed = jnp.select(
             [maneuver == NORMAL, ~started, maneuver == SURGE, maneuver == REVERSE],
-            [normal_speed, vy_now, surge, rev_speed],
+            [normal_speed, speeds.now_mps, speeds.surge_mps, speeds.reverse_mps],
             held,
         )
         mean = belief_lib.mean_dynamics(mean, jnp.ones((n,), bool), speed, bparams, env)

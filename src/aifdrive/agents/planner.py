@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from aifdrive import config
-from aifdrive.agents import efe
+from aifdrive.agents import efe, features, preferences
 from aifdrive.config import ranged
 from aifdrive.world.params import EnvParams
 from aifdrive.world.scenario import clip_action, ego_step
@@ -42,9 +42,9 @@ class PlannerParams:
     lateral_primitive_share: float = ranged(0.16, 0.0, 0.5, static=True,
                                             doc="share of every sample set that steers to one of four lateral targets "
                                                 "(``lateral_primitives``) at a constant longitudinal acceleration; 0: none")
-    crawl_speed_mps: float = ranged(2.0, 0.0, 50.0, static=True,
+    crawl_speed_mps: float = ranged(1.5, 0.0, 50.0, static=True,
                                     doc="with lateral primitives: their second longitudinal level (the half brake) "
-                                        "tracks this speed instead; 0: the constant levels")
+                                        "tracks this speed instead; 0: the constant levels (the baselines: 2)")
 
     def __post_init__(self):
         if config.is_concrete(self):
@@ -146,12 +146,16 @@ def lateral_targets_m(env: EnvParams, inset_m=0.3):
                       env.road_left_edge_y_m - half_w - inset_m])  # fmt: skip
 
 
-def primitive_inset_m(prefs: efe.Preferences) -> float:
+def primitive_inset_m(prefs: preferences.Preferences) -> float:
     """How far inside the road edges the lateral primitives aim: just inside the edge cost."""
     return prefs.edge_margin_m + 0.05
 
 
-def lateral_primitives(y_m, vy_mps, horizon: int, env: EnvParams, gain_per_s2=2.0, damping_per_s=2.5, inset_m=0.3):
+# the lateral primitives' PD law: gain and damping, near critically damped
+_LATERAL_GAIN_PER_S2, _LATERAL_DAMPING_PER_S = 2.0, 2.5
+
+
+def lateral_primitives(y_m, vy_mps, horizon: int, env: EnvParams, inset_m=0.3):
     """Lateral accelerations (4, T) that steer the ego from (y, vy) to each of ``lateral_targets_m``: a PD
     law (near critically damped) run open loop on the lateral motion alone, clipped to the ego's limits.
 
@@ -162,7 +166,7 @@ def lateral_primitives(y_m, vy_mps, horizon: int, env: EnvParams, gain_per_s2=2.
 
     def body(carry, _):
         y, vy = carry
-        a = jnp.clip(gain_per_s2 * (targets - y) - damping_per_s * vy, -a_max, a_max)
+        a = jnp.clip(_LATERAL_GAIN_PER_S2 * (targets - y) - _LATERAL_DAMPING_PER_S * vy, -a_max, a_max)
         vy = jnp.clip(vy + a * dt, -vy_max, vy_max)
         return (y + vy * dt, vy), a
 
@@ -237,18 +241,34 @@ def plan(key, mean_mps2, cost_fn, pp: PlannerParams, env: EnvParams, primitives_
     return PlanResult(actions_mps2=actions, cost=cost.min(), std_mps2=std, weights=w, candidates_mps2=cand, costs=cost)
 
 
-def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences, env: EnvParams, seen_now=None,
-               expected=None):  # fmt: skip
-    """cost_fn for ``plan``: actions (M, T, 2) -> (G (M,), discounted terms dict of (M,)).
+class Ego(NamedTuple):
+    """The ego now: position and velocity (2,) each, and its last plan (T, 2), the next step's warm start
+    (``plan_step`` only)."""
 
-    ego_xy_m, ego_v_mps (2,) the ego now; ped_xy_m (N, T, 2) the pedestrian hypotheses' rollouts,
-    ped_weight (N,) their w_n z_n; seen_now, expected (N,) bool, for observation-aware planning
-    (``efe.pedestrian_features``)."""
-    peds = efe.pedestrian_features(ped_xy_m, ped_weight, prefs, env, seen_now, expected)  # once, shared by all candidates
+    xy_m: jax.Array
+    v_mps: jax.Array
+    plan_mps2: jax.Array | None = None
+
+
+class Pedestrians(NamedTuple):
+    """The pedestrian hypotheses a plan is scored against."""
+
+    xy_m: jax.Array  # (N, T, 2) their rollouts at steps 1..T
+    weight: jax.Array  # (N,) w_n z_n
+    seen_now: jax.Array | None = None  # (N,) bool: in view now (observation-aware planning; default all)
+    expected: jax.Array | None = None  # (N,) bool: the belief's own rollout, not an injected maneuver (default all)
+
+
+def plan_costs(ego: Ego, peds: Pedestrians, prefs: preferences.Preferences, env: EnvParams):
+    """cost_fn for ``plan``: actions (M, T, 2) -> (G (M,), discounted terms dict of (M,)), for the ego now against
+    the pedestrian hypotheses (``features.pedestrian_features``)."""
+    ego_xy_m, ego_v_mps = ego.xy_m, ego.v_mps
+    # once, shared by all candidates
+    feats = features.pedestrian_features(peds.xy_m, peds.weight, prefs, env, peds.seen_now, peds.expected)
 
     def score(actions_mps2):
         xy, v, a = rollout_ego(ego_xy_m, ego_v_mps, actions_mps2, env)
-        terms = efe.step_terms(xy, v, a, peds, prefs, env)
+        terms = efe.step_terms(xy, v, a, feats, prefs, env)
         return efe.expected_free_energy(terms, prefs)
 
     def cost_fn(actions_mps2):
@@ -273,18 +293,17 @@ def plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs: efe.Preferences
 CANDIDATE_CHUNK = 100
 
 
-def plan_step(key, prev_plan_mps2, ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, pp: PlannerParams,
-              prefs: efe.Preferences, env: EnvParams, seen_now=None, expected=None):  # fmt: skip
-    """Warm-started MPPI-CEM against pedestrian rollouts, scored by the EFE. prev_plan_mps2 (T, 2).
+def plan_step(key, ego: Ego, peds: Pedestrians, pp: PlannerParams, prefs: preferences.Preferences, env: EnvParams):
+    """Warm-started (``ego.plan_mps2``) MPPI-CEM against pedestrian rollouts, scored by the EFE.
 
     Returns (PlanResult, the plan's discounted terms dict of (), planned ego xy (T, 2))."""
-    cost_fn = plan_costs(ego_xy_m, ego_v_mps, ped_xy_m, ped_weight, prefs, env, seen_now, expected)
+    cost_fn = plan_costs(ego, peds, prefs, env)
     primitives = None
     if n_lateral_primitives(pp):
         inset = primitive_inset_m(prefs)
-        primitives = (lateral_primitives(ego_xy_m[1], ego_v_mps[1], pp.horizon, env, inset_m=inset),
-                      primitive_lon_profiles(ego_v_mps[0], pp, env))  # fmt: skip
-    res = plan(key, shift_plan(prev_plan_mps2), lambda a: cost_fn(a)[0], pp, env, primitives)
+        primitives = (lateral_primitives(ego.xy_m[1], ego.v_mps[1], pp.horizon, env, inset_m=inset),
+                      primitive_lon_profiles(ego.v_mps[0], pp, env))  # fmt: skip
+    res = plan(key, shift_plan(ego.plan_mps2), lambda a: cost_fn(a)[0], pp, env, primitives)
     _, terms = cost_fn(res.actions_mps2[None])
-    planned_xy, _, _ = rollout_ego(ego_xy_m, ego_v_mps, res.actions_mps2[None], env)
+    planned_xy, _, _ = rollout_ego(ego.xy_m, ego.v_mps, res.actions_mps2[None], env)
     return res, {k: v[0] for k, v in terms.items()}, planned_xy[0]

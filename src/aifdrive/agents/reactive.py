@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from aifdrive import config
-from aifdrive.agents import efe, planner
+from aifdrive.agents import planner, preferences
 from aifdrive.agents.base import Agent
 from aifdrive.config import ranged
 from aifdrive.world.params import EnvParams
@@ -42,8 +42,9 @@ config.register(TrackParams)
 @dataclass(frozen=True)
 class ReactiveParams:
     env: EnvParams = field(default_factory=EnvParams)
-    planner: planner.PlannerParams = field(default_factory=planner.PlannerParams)
-    prefs: efe.Preferences = field(default_factory=lambda: efe.Preferences(use_epistemic=False, observation_aware=False))
+    planner: planner.PlannerParams = field(default_factory=lambda: planner.PlannerParams(crawl_speed_mps=2.0))
+    prefs: preferences.Preferences = field(default_factory=lambda: preferences.Preferences(
+        **preferences.PAPER_PREFERENCES, use_epistemic=False, observation_aware=False))
     track: TrackParams = field(default_factory=TrackParams)
 
     def to_dict(self) -> dict:
@@ -94,9 +95,8 @@ def act(key, state: ReactiveState, obs, params: ReactiveParams):
     t_s = env.dt_s * jnp.arange(1, pp.horizon + 1, dtype=jnp.float32)
     ped_xy = (xy[None] + vel[None] * t_s[:, None])[None]  # (1, T, 2)
     ped_weight = jnp.where(visible, 1.0, 0.0)[None]
-    res, terms, planned_xy = planner.plan_step(
-        key, state.plan_mps2, obs[0:2], obs[2:4], ped_xy, ped_weight, pp, params.prefs, env
-    )
+    ego = planner.Ego(obs[0:2], obs[2:4], state.plan_mps2)
+    res, terms, planned_xy = planner.plan_step(key, ego, planner.Pedestrians(ped_xy, ped_weight), pp, params.prefs, env)
     action = res.actions_mps2[0]
     # rule-based: never faster than the zone cap at the next position (the rule overrides the plan)
     cap = zone_speed_cap(obs[0] + obs[2] * env.dt_s, params)

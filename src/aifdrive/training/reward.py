@@ -18,8 +18,7 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from aifdrive.agents import efe
-from aifdrive.agents.efe import Preferences
+from aifdrive.agents.preferences import PAPER_PREFERENCES, SWITCHES, Preferences, collision_log_probs, ego_terms, gauss_nll
 from aifdrive.agents.ppo_lstm import collision_knob  # noqa: F401  (what a checkpoint's reward knob is)
 
 
@@ -76,7 +75,7 @@ class PreferenceReward:
     """
 
     name: ClassVar[str] = "shared_preferences"
-    prefs: Preferences = field(default_factory=Preferences)
+    prefs: Preferences = field(default_factory=lambda: Preferences(**PAPER_PREFERENCES))
     reward_per_nat: float = 0.01
     timeout_terminal: bool = True  # as the legacy reward: the step limit is part of the task
 
@@ -110,7 +109,7 @@ def make_reward(name: str = DEFAULT_REWARD, *, collision_log_prob: float | None 
     if collision_log_prob is None:
         return PreferenceReward()
     try:
-        return PreferenceReward(prefs=Preferences(collision_log_prob=float(collision_log_prob)))
+        return PreferenceReward(prefs=Preferences(**{**PAPER_PREFERENCES, "collision_log_prob": float(collision_log_prob)}))
     except ValueError as err:  # Preferences names its field and range
         raise ValueError(f"--collision-log-prob: {err}") from None
 
@@ -147,17 +146,17 @@ def preference_terms(x_prev_m, ego_xy_m, ego_v_mps, ego_a_mps2, collided, steps_
     the step; ego_xy_m, ego_v_mps, ego_a_mps2 (..., 2) after it (a: the realised acceleration);
     collided (...) bool, on the collision step; steps_left (...) steps from it to the step limit."""
     p = cfg.prefs
-    ego = efe.ego_terms(ego_xy_m[..., None, :], ego_v_mps[..., None, :], ego_a_mps2[..., None, :], p, env)
+    ego = ego_terms(ego_xy_m[..., None, :], ego_v_mps[..., None, :], ego_a_mps2[..., None, :], p, env)
     ego = {k: v[..., 0] for k, v in ego.items()}  # a horizon of one step: no cost-to-go in "progress"
     ego["progress"] = ego["progress"] - p.goal_log_prob_per_m * _lost_m(x_prev_m, ego_xy_m[..., 0], p, env)
-    log_p1, log_p0 = efe.collision_log_probs(p)
+    log_p1, log_p0 = collision_log_probs(p)
     x = ego_xy_m[..., 0]
-    standing = (efe._gauss_nll(0.0, p.desired_speed_mps, p.speed_std_mps)
+    standing = (gauss_nll(0.0, p.desired_speed_mps, p.speed_std_mps)
                 - p.goal_log_prob_per_m * _lost_m(x, x, p, env))  # fmt: skip
     absorbed = -log_p1 + standing + ego["lane"] + ego["edges"]  # per step of the collided state
     collided = jnp.asarray(collided, bool)
     ego["collision"] = jnp.where(collided, -log_p1 + jnp.asarray(steps_left, jnp.float32) * absorbed, -log_p0)
-    return {k: ego[k] if getattr(p, efe.SWITCHES[k]) else jnp.zeros_like(ego[k]) for k in PreferenceReward.TERM_NAMES}
+    return {k: ego[k] if getattr(p, SWITCHES[k]) else jnp.zeros_like(ego[k]) for k in PreferenceReward.TERM_NAMES}
 
 
 def step_reward_terms(cfg, prev, new, timed_out, action, prev_action, env) -> dict:

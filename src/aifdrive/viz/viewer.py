@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from aifdrive import io as aio
-from aifdrive.agents import efe, explain
+from aifdrive.agents import explain, preferences
 from aifdrive.agents.hypotheses import MANEUVERS, NORMAL
 from aifdrive.evaluation import single, trace
 from aifdrive.viz.animation import NO_CAP_MPS
@@ -123,10 +123,10 @@ def page_data(run_dir: Path | str) -> dict:
         data["particles"], data["shares"] = _particles(arrays)
         data["categories"] = list(CATEGORIES)
         data["belief"] = _r(cols["presence_belief"])
-    names = [k for k in efe.TERMS if f"efe_{k}" in cols]
+    names = [k for k in preferences.TERMS if f"efe_{k}" in cols]
     if names:
         data["terms"] = names
-        data["signs"] = [efe.TERMS[k] for k in names]
+        data["signs"] = [preferences.TERMS[k] for k in names]
         data["chosen"] = _r(np.stack([cols[f"efe_{k}"] for k in names], -1))
     if names and f"runner_up_efe_{names[0]}" in cols:
         data["runner"] = _r(np.stack([cols[f"runner_up_efe_{k}"] for k in names], -1))
