@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 import aifdrive
 from aifdrive import io as aio
-from aifdrive.cli import app, parse_overrides
+from aifdrive.cli import app
+from aifdrive.cli_options import parse_overrides
 from aifdrive.evaluation import trace
 from aifdrive.world import make_params
 

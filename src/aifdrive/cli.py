@@ -10,32 +10,34 @@ import enum
 import json
 import inspect
 from pathlib import Path
-from typing import List, NamedTuple, Optional, get_type_hints
+from typing import List, Optional, get_type_hints
 
 import typer
-from typer.core import TyperGroup
 
 from aifdrive import io as aio
 from aifdrive.agents.registry import AGENTS
-from aifdrive.evaluation.batch import DEFAULT_BATCH
+from aifdrive.cli_options import (
+    BATCHING_OPTIONS,
+    Batching,
+    MODES_HELP,
+    OneLineErrors,
+    PRESET_HELP,
+    SET_HELP,
+    SPLIT_HELP,
+    SUITE_HELP,
+    WORLD_HELP,
+    agent_overrides,
+    bad_input,
+    comma_list,
+    command_modes,
+    suite_world,
+    world_overrides,
+)
 from aifdrive.world.params import MODE_NAMES
 
 
-class _OneLineErrors(TyperGroup):
-    """Click's usage errors (an unknown command or option, a wrong type, a value out of its range) as
-    one line and exit code 2, like every other bad input, instead of usage, hint and a panel."""
-
-    def invoke(self, ctx):
-        try:
-            return super().invoke(ctx)
-        except Exception as err:  # click's UsageError: typer vendors click, so match it by its shape
-            if getattr(err, "exit_code", None) != 2 or not hasattr(err, "format_message"):
-                raise
-            raise _bad_input(ValueError(err.format_message())) from None
-
-
 app = typer.Typer(
-    cls=_OneLineErrors,
+    cls=OneLineErrors,
     help="Active-inference driving past an occluded pedestrian (HRI '26), in JAX.",
     add_completion=False,
     no_args_is_help=True,
@@ -50,50 +52,6 @@ def _main() -> None:
     """Active-inference driving past an occluded pedestrian (HRI '26), in JAX."""
 
 
-def parse_overrides(items: list[str] | None) -> dict:
-    """``["dt_s=0.05", "max_steps=200"]`` -> ``{"dt_s": 0.05, "max_steps": 200}``: only split and convert
-    (``spec.parse_value``); names, types and ranges are checked by ``spec.world_items``."""
-    from aifdrive.evaluation.spec import parse_value
-
-    out: dict = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip():
-            raise ValueError(f"--param must look like NAME=VALUE; got {item!r}")
-        out[name.strip()] = parse_value(value)
-    return out
-
-
-def _world(items: list[str] | None, mode_hint: str) -> dict:
-    """-p NAME=VALUE items as checked world overrides; ``mode_hint`` says where this command sets the mode."""
-    from aifdrive.evaluation.spec import world_items
-
-    return dict(world_items(parse_overrides(items), mode_hint=mode_hint))
-
-
-def _overrides(agent: str, preset: str | None, set_) -> dict:
-    """The agent's overrides: the preset's (``agents.registry.PRESETS``), then ``--set``, which wins."""
-    from aifdrive.agents import registry
-    from aifdrive.evaluation import spec
-
-    return {**(registry.preset(agent, preset) if preset is not None else {}), **spec.parse_set(set_)}
-
-
-_PRESET_HELP = ("a named set of agent overrides, under --set: paper (active_inference: the paper's open-loop "
-                "planner, agents.active_inference.OPEN_LOOP)")
-
-
-def _comma_list(text: str | None) -> tuple[str, ...]:
-    """"a, b,,c" -> ("a", "b", "c")."""
-    return tuple(t.strip() for t in (text or "").split(",") if t.strip())
-
-
-def _bad_input(err: Exception) -> typer.Exit:
-    """One line on stderr, exit code 2 (click's code for a usage error), no traceback."""
-    typer.echo(f"Error: {err}", err=True)
-    return typer.Exit(code=2)
-
-
 @app.command()
 def simulate(
     mode: Mode = typer.Option("random", help="pedestrian behaviour mode"),
@@ -106,10 +64,10 @@ def simulate(
     from aifdrive.evaluation import simulate as sim
 
     try:  # every input is checked before anything runs
-        overrides = _world(param, "set it with --mode")
+        overrides = world_overrides(param, "set it with --mode")
         sim.check_inputs(mode.value, seed, out, overrides)
     except ValueError as err:
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     typer.echo(sim.simulate(mode.value, seed, out, overrides=overrides, gif=gif).summary())
 
 
@@ -123,7 +81,7 @@ def run(
     particles: Optional[int] = typer.Option(None, help="active_inference: N, belief particles [default: 100]"),
     policies: Optional[int] = typer.Option(None, help="planners (not ppo_lstm): M, policies per CEM iteration [default: 100]"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="agent parameter override KEY=VALUE (repeatable)"),
-    preset: Optional[str] = typer.Option(None, help=_PRESET_HELP),
+    preset: Optional[str] = typer.Option(None, help=PRESET_HELP),
     out: Path = typer.Option(Path("runs/run"), help="output folder"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p", help="world parameter override NAME=VALUE (repeatable)"),
     gif: bool = typer.Option(True, help="write episode.gif (with the agent's particles, plan, B_t gauge where it has them)"),
@@ -144,19 +102,19 @@ def run(
     try:  # every input is checked before anything runs
         if agent not in AGENTS:
             raise ValueError(f"--agent must be one of {', '.join(AGENTS)}; got {agent!r}")
-        overrides = _world(param, "set it with --mode")
+        overrides = world_overrides(param, "set it with --mode")
         env, seed = sim.check_inputs(mode.value, seed, out, overrides)
         model_env = env  # what the agent is built for; an episode shows it its own world's geometry, as in a batch
         if suite is not None:
-            env = _suite_world(suite, split, seed, mode.value, overrides)
-        extra = _overrides(agent, preset, set_)
+            env = suite_world(suite, split, seed, mode.value, overrides)
+        extra = agent_overrides(agent, preset, set_)
         options = [(o, k, v) for o, k, v in (("--rho-h", "rho_h", rho_h), ("--b0", "b0", b0),
                    ("--particles", "n_particles", particles), ("--policies", "n_policies", policies)) if v is not None]  # fmt: skip
         if policies is not None and "n_elites" not in extra:  # elites: a tenth of the policies, as by default
             options.append(("--policies", "n_elites", max(1, policies // 10)))
         agent_ = single.make_agent(agent, model_env, options, extra)
     except (ValueError, FileNotFoundError) as err:  # FileNotFoundError: --set checkpoint_dir=... of ppo_lstm
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     rec = single.run_episode(agent_, env, seed, explain=page)
     params, digest = run_lib.params_record(agent_)
     config = {"agent": agent_.name, "mode": mode.value, "seed": seed,
@@ -193,14 +151,14 @@ def view(
 
     missing = [n for n in ("trace.csv", "config.json") if not (run_dir / n).is_file()]
     if missing:
-        raise _bad_input(ValueError(f"RUN_DIR must be a folder written by aifdrive run; {run_dir} has no {', '.join(missing)}"))
+        raise bad_input(ValueError(f"RUN_DIR must be a folder written by aifdrive run; {run_dir} has no {', '.join(missing)}"))
     cfg = json.loads((run_dir / "config.json").read_text())
     if "world" not in cfg:
-        raise _bad_input(ValueError(f"RUN_DIR must be a folder written by aifdrive run; {run_dir}/config.json has no world "
+        raise bad_input(ValueError(f"RUN_DIR must be a folder written by aifdrive run; {run_dir}/config.json has no world "
                                     "(written by an older aifdrive: run the episode again)"))
     n_steps = cfg.get("summary", {}).get("n_steps", 0)
     if screenshot is not None and step > n_steps:
-        raise _bad_input(ValueError(f"--step must be in [0, {n_steps}] (the episode's steps); got {step}"))
+        raise bad_input(ValueError(f"--step must be in [0, {n_steps}] (the episode's steps); got {step}"))
     path = viewer.write_page(run_dir)
     extra = "" if (run_dir / single.AGENT_ARRAYS).exists() else f" (no {single.AGENT_ARRAYS}: the scene only)"
     typer.echo(f"{path} ({path.stat().st_size / 1e6:.2f} MB){extra}")
@@ -208,7 +166,7 @@ def view(
         try:
             typer.echo(viewer.screenshot(path, screenshot, step))
         except Exception as err:  # no playwright, no Chromium, or a browser that would not start
-            raise _bad_input(ValueError(f"--screenshot: {err}".splitlines()[0])) from None
+            raise bad_input(ValueError(f"--screenshot: {err}".splitlines()[0])) from None
 
 
 @app.command()
@@ -228,7 +186,7 @@ def bench(
     try:  # every cell's agent can be built (M >= its elites, N and M in range) before the first compiles
         b.check_grid(m, n)
     except ValueError as err:
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     if not all_cores:
         b.pin_to_one_core()
     rows = [b.time_agent_step(mi, ni, repeats=repeats) for mi in m for ni in n]
@@ -237,53 +195,6 @@ def bench(
 
 # ---- evaluation: evaluate (aifdrive.evaluation.run), ablate, reproduce (aifdrive.evaluation.sweeps) ----
 
-_SET_HELP = "agent parameter override KEY=VALUE (repeatable; ints, floats, true/false parsed)"
-_WORLD_HELP = "world parameter override NAME=VALUE (repeatable): every mode's world and the agent's model of it"
-_SUITE_HELP = "a family of worlds (aifdrive.world.suite: paper, varied): every episode draws its own world"
-_SPLIT_HELP = "with --suite: train or test (disjoint episodes; tune on train only)"
-_MODES_HELP = "all or a comma-separated list of modes [default: all, or with --suite the 5 and none]"
-
-
-def _suite_world(suite: str, split: str, seed: int, mode: str, overrides: dict):
-    """The world that episode ``seed`` of ``suite`` drew; ValueError when the seed is not one of ``split``'s."""
-    from aifdrive.world import suite as suite_lib
-
-    world = suite_lib.episode_world(suite, split, seed, mode, overrides)  # refuses a bad suite, split or override
-    if suite_lib.split_seed(seed, split) != seed:
-        raise ValueError(f"--seed {seed} is not a seed of the {split} split ({'even' if split == 'train' else 'odd'} "
-                         "seeds); take one from a suite run's episodes.csv")  # fmt: skip
-    return world
-
-
-def _modes(text: str | None, suite: str | None) -> tuple[str, ...]:
-    """--modes, by default the five behaviour modes, and with --suite the suite's (the five and the empty road)."""
-    from aifdrive.evaluation.spec import parse_modes
-    from aifdrive.world import suite as suite_lib
-
-    if text is None:
-        return suite_lib.modes(suite) if suite is not None else parse_modes("all")
-    return parse_modes(text)
-
-
-class Batching(NamedTuple):
-    """How batches run: the options evaluate, ablate and reproduce share, as their library functions name them."""
-
-    workers: Optional[int]
-    batch_size: int
-    backend: str
-    address: Optional[str]
-    progress: bool
-
-
-_BATCHING = (  # Batching's fields as command-line options
-    typer.Option(None, min=0, help="worker processes (default: one per core; 0 = run in this process)"),
-    typer.Option(DEFAULT_BATCH, min=1, help="episodes per batch (one compiled lax.map, one episode after another)"),
-    typer.Option("local", help="local (process pool) or ray"),
-    typer.Option(None, help="Ray cluster address (with --backend ray), e.g. auto"),
-    typer.Option(True, help="show progress bars"),
-)
-
-
 def _batch_command(command):
     """Register ``command(..., batching: Batching)`` as a command whose last options are Batching's
     fields; the backend and address are checked before the command runs."""
@@ -291,20 +202,20 @@ def _batch_command(command):
     own = [p for p in sig.parameters.values() if p.name != "batching"]
     hints = get_type_hints(Batching)
     batch = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=opt, annotation=hints[name])
-             for name, opt in zip(Batching._fields, _BATCHING)]  # fmt: skip
+             for name, opt in zip(Batching._fields, BATCHING_OPTIONS)]  # fmt: skip
 
     def run(**kw):
         from aifdrive.evaluation import executor
 
         b = Batching(*(kw.pop(name) for name in Batching._fields))
         if b.backend not in executor.BACKENDS:
-            raise _bad_input(ValueError(f"--backend must be one of {', '.join(executor.BACKENDS)}; got {b.backend!r}"))
+            raise bad_input(ValueError(f"--backend must be one of {', '.join(executor.BACKENDS)}; got {b.backend!r}"))
         if b.address and b.backend != "ray":
-            raise _bad_input(ValueError("--address needs --backend ray"))
+            raise bad_input(ValueError("--address needs --backend ray"))
         try:
             aio.check_out_dir(kw["out"])
         except ValueError as err:
-            raise _bad_input(err) from None
+            raise bad_input(err) from None
         return command(**kw, batching=b)
 
     run.__signature__ = sig.replace(parameters=[*own, *batch])
@@ -320,11 +231,11 @@ def evaluate(
                                                    "hesitant,none; default all, or with --suite the 5 and none"),
     seed: int = typer.Option(0, min=0, help="run seed; episode i of mode m gets a seed derived from (seed, m, i)"),
     out: Path = typer.Option(Path("runs/evaluate"), help="output folder (rerun the same command to resume)"),
-    set_: Optional[List[str]] = typer.Option(None, "--set", help=_SET_HELP),
-    preset: Optional[str] = typer.Option(None, help=_PRESET_HELP),
-    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
-    suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
-    split: str = typer.Option("train", help=_SPLIT_HELP),
+    set_: Optional[List[str]] = typer.Option(None, "--set", help=SET_HELP),
+    preset: Optional[str] = typer.Option(None, help=PRESET_HELP),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=WORLD_HELP),
+    suite: Optional[str] = typer.Option(None, help=SUITE_HELP),
+    split: str = typer.Option("train", help=SPLIT_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -334,12 +245,12 @@ def evaluate(
     from aifdrive.evaluation import spec
 
     try:
-        agent_spec = spec.AgentSpec.of(agent, _overrides(agent, preset, set_))
-        cfg = spec.EvalConfig(agent_spec, _modes(modes, suite), episodes_per_mode, seed,
-                              _world(param, "choose the modes with --modes"), suite, split)  # fmt: skip
+        agent_spec = spec.AgentSpec.of(agent, agent_overrides(agent, preset, set_))
+        cfg = spec.EvalConfig(agent_spec, command_modes(modes, suite), episodes_per_mode, seed,
+                              world_overrides(param, "choose the modes with --modes"), suite, split)  # fmt: skip
         res = run_lib.evaluate(cfg, out, **batching._asdict())
     except (ValueError, ImportError) as err:
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     typer.echo((out / "table.md").read_text())
     typer.echo(f"{'complete' if res.complete else 'partial'}: {len(res.rows)} episodes ({res.episodes_run} run now, "
                f"{res.wall_s:.0f} s) -> {out}")  # fmt: skip
@@ -352,7 +263,7 @@ def ablate(
     seed: int = typer.Option(0, min=0, help="run seed (the same episodes for every configuration)"),
     modes: str = typer.Option("all", help="all or a comma-separated list of modes"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override for every configuration"),
-    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=WORLD_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -362,10 +273,10 @@ def ablate(
 
     try:
         res = sweeps.ablate(out, episodes_per_mode=episodes_per_mode, seed=seed, modes=spec.parse_modes(modes),
-                            extra=spec.parse_set(set_), world=_world(param, "choose the modes with --modes"),
+                            extra=spec.parse_set(set_), world=world_overrides(param, "choose the modes with --modes"),
                             **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     typer.echo((out / "ablation.md").read_text().split("\n### ")[0])
     typer.echo(f"{len(res.runs)} configurations, {res.wall_s:.0f} s -> {out}")
 
@@ -377,11 +288,11 @@ def reproduce(
     seed: int = typer.Option(0, min=0, help="run seed"),
     agents: str = typer.Option(",".join(AGENTS), help="baseline-table agents, comma-separated"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="active-inference override (every ablation row and ours)"),
-    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=WORLD_HELP),
     frontier: Optional[Path] = typer.Option(None, help="a frontier run folder: REPRODUCTION.md states its dominance "
                                             "comparison, and the ablation rows it already ran are taken from it"),
-    suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
-    split: str = typer.Option("train", help=_SPLIT_HELP),
+    suite: Optional[str] = typer.Option(None, help=SUITE_HELP),
+    split: str = typer.Option("train", help=SPLIT_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -391,14 +302,14 @@ def reproduce(
     from aifdrive.evaluation import spec, sweeps
 
     try:
-        names = _comma_list(agents)
+        names = comma_list(agents)
         comparison = None if frontier is None else fr.comparison_md(fr.read(frontier))
         path = sweeps.reproduce(out, episodes_per_mode=episodes_per_mode, seed=seed, agents=names,
-                                extra=spec.parse_set(set_), world=_world(param, "reproduce runs every mode"),
+                                extra=spec.parse_set(set_), world=world_overrides(param, "reproduce runs every mode"),
                                 frontier_md=comparison, reuse_from=None if frontier is None else frontier / "active_inference",
                                 suite=suite, split=split, **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     typer.echo(path.read_text().split("\n## Comparison")[0])
     typer.echo(f"-> {path}")
 
@@ -412,9 +323,9 @@ def robustness(
     faults: str = typer.Option("noise,miss,latency,phantom,automotive",
                                help="sensor faults, comma-separated (3 levels each; automotive: noise, miss and phantoms at once)"),
     told: bool = typer.Option(True, help="also our agent told each fault (its sensor model set to it)"),
-    modes: Optional[str] = typer.Option(None, help=_MODES_HELP),
-    suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
-    split: str = typer.Option("train", help=_SPLIT_HELP),
+    modes: Optional[str] = typer.Option(None, help=MODES_HELP),
+    suite: Optional[str] = typer.Option(None, help=SUITE_HELP),
+    split: str = typer.Option("train", help=SPLIT_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -424,11 +335,11 @@ def robustness(
     from aifdrive.evaluation import robustness as rob
 
     try:
-        res = rob.robustness(out, agents=_comma_list(agents), faults=_comma_list(faults), episodes_per_mode=episodes_per_mode,
-                             seed=seed, modes=_modes(modes, suite), told=told, suite=suite, split=split,
+        res = rob.robustness(out, agents=comma_list(agents), faults=comma_list(faults), episodes_per_mode=episodes_per_mode,
+                             seed=seed, modes=command_modes(modes, suite), told=told, suite=suite, split=split,
                              **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     from aifdrive.viz import robustness as rob_fig
 
     rob_fig.figure(res.doc, out / "robustness.png")
@@ -443,10 +354,10 @@ def frontier(
     seed: int = typer.Option(0, min=0, help="run seed (the same episodes at every point)"),
     agents: str = typer.Option(",".join(AGENTS), help="agents, comma-separated"),
     ppo_checkpoints: Optional[str] = typer.Option(None, help="PPO-LSTM checkpoint folders, comma-separated [default: the shipped policy]"),
-    modes: Optional[str] = typer.Option(None, help=_MODES_HELP),
-    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=_WORLD_HELP),
-    suite: Optional[str] = typer.Option(None, help=_SUITE_HELP),
-    split: str = typer.Option("train", help=_SPLIT_HELP),
+    modes: Optional[str] = typer.Option(None, help=MODES_HELP),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p", help=WORLD_HELP),
+    suite: Optional[str] = typer.Option(None, help=SUITE_HELP),
+    split: str = typer.Option("train", help=SPLIT_HELP),
     *,
     batching: Batching,
 ) -> None:
@@ -457,12 +368,12 @@ def frontier(
     from aifdrive.evaluation import frontier as fr
 
     try:
-        res = fr.frontier(out, agents=_comma_list(agents), episodes_per_mode=episodes_per_mode, seed=seed,
-                          modes=_modes(modes, suite), ppo_checkpoints=_comma_list(ppo_checkpoints),
-                          world=_world(param, "choose the modes with --modes"), suite=suite, split=split,
+        res = fr.frontier(out, agents=comma_list(agents), episodes_per_mode=episodes_per_mode, seed=seed,
+                          modes=command_modes(modes, suite), ppo_checkpoints=comma_list(ppo_checkpoints),
+                          world=world_overrides(param, "choose the modes with --modes"), suite=suite, split=split,
                           **batching._asdict())  # fmt: skip
     except (ValueError, ImportError) as err:
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     from aifdrive.viz import frontier as fr_fig
 
     fr_fig.figure(res.doc, out / "frontier.png")
@@ -489,7 +400,7 @@ def figures(
         sim.validate_seed(seed + search - 1)
         aio.check_out_dir(out)
     except ValueError as err:
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     t0 = time.perf_counter()
     rec = seed_search.make_all(out, seed, n_search=search, animate=animate, progress=lambda m: typer.echo(m, err=True))
     for n in (1, 4, 5, 6):
@@ -515,12 +426,12 @@ def train_ppo(
         cfg = make_reward(reward, collision_log_prob=collision_log_prob, collision_penalty=collision_penalty)
         aio.check_out_dir(out)
     except ValueError as err:
-        raise _bad_input(err) from None
+        raise bad_input(err) from None
     try:
         from aifdrive.training import train as training
     except ImportError as err:  # torch / sb3-contrib missing
         hint = f"PPO-LSTM training needs torch and sb3-contrib: pip install -e '.[rl]' ({err})"
-        raise _bad_input(ImportError(hint)) from None
+        raise bad_input(ImportError(hint)) from None
     path = training.train(timesteps=timesteps, seed=seed, out_dir=out, reward=cfg)
     typer.echo(f"PPO-LSTM written to {path}")
 
