@@ -127,14 +127,16 @@ def run(
         from aifdrive.viz import viewer
 
         viewer.write_page(out)
+    typer.echo(f"{agent_.name}, {mode.value} ({s['ped_mode']}) seed {seed}: {_episode_line(s, rec.explained)} -> {out}")
+
+
+def _episode_line(s: dict, explained: bool) -> str:
+    """What ``aifdrive run`` says of an episode's summary ``s`` (``single.write_episode``)."""
     pt = f"pass time {s['pass_time_s']:.1f} s" if s["passed"] else "no pass"
-    scored = " with the page's runner-up scoring" if rec.explained else ""
-    typer.echo(
-        f"{agent_.name}, {mode.value} ({s['ped_mode']}) seed {seed}: {s['outcome']}, {pt}, "
-        f"min distance {s['min_distance_m']:.2f} m, min TTC {s['min_ttc_s']:.2f} s, "
-        f"act {s['mean_plan_ms']:.1f} ms/step{scored} (compile {s['compile_s']:.1f} s, {s['xla_compiles']['cache_hits']} of "
-        f"{s['xla_compiles']['n']} XLA compilations from the cache) -> {out}"
-    )
+    scored = " with the page's runner-up scoring" if explained else ""
+    return (f"{s['outcome']}, {pt}, min distance {s['min_distance_m']:.2f} m, min TTC {s['min_ttc_s']:.2f} s, "
+            f"act {s['mean_plan_ms']:.1f} ms/step{scored} (compile {s['compile_s']:.1f} s, "
+            f"{s['xla_compiles']['cache_hits']} of {s['xla_compiles']['n']} XLA compilations from the cache)")
 
 
 @app.command()

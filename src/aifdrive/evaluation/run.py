@@ -138,24 +138,18 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
              workers: int | None = None, backend: str = "local", address: str | None = None,
              progress: bool = True, max_batches: int | None = None, label: str | None = None,
              reuse_from: Path | str | None = None) -> RunResult:  # fmt: skip
-    """Run (or resume) ``cfg`` into ``out_dir``. ``executor`` shares workers across runs (else one is made
-    with ``workers``/``backend`` and closed). ``max_batches`` stops after that many batches (a planned
-    interruption; rerun to resume). ``reuse_from``: another run folder; when ``out_dir`` is new and that
-    folder holds a run of exactly this configuration, its finished batches are taken over (the same
-    episodes, as the seed fixes them) and only the rest is run. Raises ValueError (bad agent overrides) or
-    store.RunMismatch."""
+    """Run (or resume) ``cfg`` into ``out_dir``. ``executor`` shares workers across runs (else one is made with
+    ``workers``/``backend`` and closed); ``max_batches`` stops after that many batches (rerun to resume); a new
+    ``out_dir`` takes over the finished batches of ``reuse_from``, a run of exactly this configuration. Raises
+    ValueError (bad agent overrides) or store.RunMismatch."""
     from tqdm import tqdm
 
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1; got {batch_size}")
-    out_dir = Path(out_dir)
+    out_dir, label, t_start = Path(out_dir), label or cfg.agent.name, time.perf_counter()
     cfg.agent.build(cfg.world)  # bad overrides, or a world the agent cannot drive, fail here, before anything is written
     ident = identity(cfg, cfg.agent.build())  # the agent the batches run
-    paper, paper_src = report.paper_reference(cfg.agent.name, ident.get("agent_params"))
-    if cfg.suite not in (None, "paper"):
-        paper, paper_src = None, f"none (suite {cfg.suite} is not the paper's world)"
-    label = label or cfg.agent.name
-    t_start = time.perf_counter()
+    paper, paper_src = _paper_reference(cfg, ident)
     with store.own(out_dir, "batches"):
         stored = store.check_identity(out_dir, ident, derived=("agent_params", "agent_params_digest", "world"))
         if stored is None and reuse_from is not None:
@@ -164,22 +158,9 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
         rows = [r for r in store.read_batches(out_dir) if (r["mode"], r["episode"]) in wanted]
         tasks = plan_batches(cfg, {(r["mode"], r["episode"]) for r in rows}, batch_size)
         prev = (stored or {}).get("execution", {})
-        manifest = {
-            "config": ident,
-            "execution": {
-                "batch_size": batch_size, "backend": backend if executor is None else type(executor).__name__,
-                "workers": _n_workers(executor, workers, len(tasks)), "created": prev.get("created", now()),
-                "wall_s": prev.get("wall_s", 0.0), "episodes_run": prev.get("episodes_run", 0),
-                "batch_compute_s": prev.get("batch_compute_s", 0.0), "batch_episode_slots": prev.get("batch_episode_slots", 0),
-                "compile_s": prev.get("compile_s", []),
-                "xla": {k: prev.get("xla", {}).get(k, 0) for k in ("n_compiles", "compile_s", "cache_hits")},
-                "git_revisions": sorted({*prev.get("git_revisions", []), str(aio.git_revision())}),
-                **({"reused_from": prev["reused_from"]} if "reused_from" in prev else {}),
-            },
-            "status": "running",
-            "paper_reference": paper_src,
-            **aio.run_metadata(),
-        }  # fmt: skip
+        where = {"batch_size": batch_size, "backend": backend if executor is None else type(executor).__name__,
+                 "workers": _n_workers(executor, workers, len(tasks))}  # fmt: skip
+        manifest = _running_manifest(ident, prev, where, paper_src)
         store.write_manifest(out_dir, manifest)
         n_run, ex = 0, executor
         bar = tqdm(total=len(wanted), initial=len(rows), desc=label, unit="ep", disable=not progress, dynamic_ncols=True)
@@ -212,6 +193,33 @@ def evaluate(cfg: EvalConfig, out_dir: Path | str, *, batch_size: int = DEFAULT_
             manifest["status"] = "complete" if complete else "partial"
             store.write_manifest(out_dir, manifest)
     return RunResult(out_dir, summary, store.sort_rows(rows, cfg.modes), complete, n_run, wall, manifest)
+
+
+def _paper_reference(cfg: EvalConfig, ident: dict):
+    """(the paper's table rows for this agent and configuration, or None; where they come from)."""
+    if cfg.suite not in (None, "paper"):
+        return None, f"none (suite {cfg.suite} is not the paper's world)"
+    return report.paper_reference(cfg.agent.name, ident.get("agent_params"))
+
+
+def _running_manifest(ident: dict, prev: Mapping, where: dict, paper_src: str) -> dict:
+    """The manifest of a run under way: its identity, where it runs (``where``: batch size, backend, workers) and the
+    account of the earlier calls (``prev``, their "execution") carried on."""
+    return {
+        "config": ident,
+        "execution": {
+            **where, "created": prev.get("created", now()),
+            "wall_s": prev.get("wall_s", 0.0), "episodes_run": prev.get("episodes_run", 0),
+            "batch_compute_s": prev.get("batch_compute_s", 0.0), "batch_episode_slots": prev.get("batch_episode_slots", 0),
+            "compile_s": prev.get("compile_s", []),
+            "xla": {k: prev.get("xla", {}).get(k, 0) for k in ("n_compiles", "compile_s", "cache_hits")},
+            "git_revisions": sorted({*prev.get("git_revisions", []), str(aio.git_revision())}),
+            **({"reused_from": prev["reused_from"]} if "reused_from" in prev else {}),
+        },
+        "status": "running",
+        "paper_reference": paper_src,
+        **aio.run_metadata(),
+    }  # fmt: skip
 
 
 def _so_far(manifest: dict, prev: Mapping, wall_s: float, n_run: int) -> dict:

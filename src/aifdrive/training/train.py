@@ -171,6 +171,15 @@ def _policy_kwargs(pk: dict) -> dict:
     return {**pk, "activation_fn": _ACTIVATION_FNS[pk["activation_fn"]]}
 
 
+def _write_policy(model, out: Path, seed: int) -> float:
+    """model.zip, the JAX port of its actor (policy.npz) and curve.png; returns the port's largest action
+    difference from the torch actor (``export.parity_max_abs_diff``), which it must reproduce."""
+    aio.atomic_write(out / "model.zip", model.save, suffix=".zip")
+    export.export_policy(model, out / ppo_lstm.POLICY_FILE)
+    plot_curve(out / "curve.csv", out / "curve.png")
+    return export.parity_max_abs_diff(model, out, seed=seed)
+
+
 def train(
     timesteps: int,
     seed: int = 0,
@@ -209,10 +218,7 @@ def train(
     train_wall_s = time.time() - t0
     venv.close()
 
-    aio.atomic_write(out / "model.zip", model.save, suffix=".zip")
-    export.export_policy(model, out / ppo_lstm.POLICY_FILE)
-    plot_curve(out / "curve.csv", out / "curve.png")
-    parity = export.parity_max_abs_diff(model, out, seed=seed)  # the port must reproduce the torch actor
+    parity = _write_policy(model, out, seed)
     evaluation = None
     if eval_episodes_per_mode > 0:
         shutil.rmtree(out / "eval", ignore_errors=True)  # an earlier policy's run: the harness would refuse it

@@ -197,6 +197,108 @@ def _pick(seeds: Sequence[int], score) -> int:
     return seeds[int(np.argmax([score(s) for s in seeds]))]
 
 
+class _Episodes:
+    """The episodes of one ``make_all``, each run once (batched with those asked for together) and kept by its
+    identity (agent, seed, mode, overrides); ``base`` are the overrides of every active-inference run."""
+
+    def __init__(self, base: Mapping[str, Any], max_steps: int | None, batch_size: int):
+        self.base, self.max_steps, self.batch_size, self._done = dict(base), max_steps, batch_size, {}
+
+    @staticmethod
+    def _key(r: Run):
+        return r.agent, r.seed, r.mode, tuple(sorted(r.agent_overrides.items())), tuple(sorted(r.env_overrides.items()))
+
+    def run(self, runs: Sequence[Run]) -> list[dict]:
+        todo = list({self._key(r): r for r in runs if self._key(r) not in self._done}.values())
+        if todo:
+            for r, tr in zip(todo, run_many(todo, max_steps=self.max_steps, batch_size=self.batch_size)):
+                self._done[self._key(r)] = tr
+        return [self._done[self._key(r)] for r in runs]
+
+    def aif(self, s: int, **kw) -> Run:
+        return _aif(s, **{**self.base, **kw})
+
+    def ours(self, s: int, **kw) -> dict:
+        return self.run([self.aif(s, **kw)])[0]
+
+    def reactive(self, s: int) -> dict:
+        return self.run([Run("reactive", s)])[0]
+
+
+def _fig7_runs(base: Mapping[str, Any], seed: int) -> dict:
+    """Figure 7's runs, per agent: the early and the late pedestrian."""
+    return {name: [Run(name, seed, mode, dict(base) if name == "active_inference" else {}, ov, label)
+                   for label, mode, ov in FIG7_CASES] for name in registry.AGENTS}  # fmt: skip
+
+
+def _search(ep: _Episodes, seeds: Sequence[int], fig7: dict, say) -> dict:
+    """The seed each figure shows: figure 4's (without the reset it collides, with it it passes; else outcomes
+    differ; else the largest belief gap), figure 1's (reactive collides, ours passes), and for figures 5 and 6 the
+    best of two candidates (the extreme value collides and the default passes) over the sweep's values."""
+    on4, off4 = dict(b0=FIG4_B0), dict(b0=FIG4_B0, use_conditional_reset=False)
+    # stage A: every seed, the runs that decide which seed each figure shows
+    stage_a = [ep.aif(s) for s in seeds] + [ep.aif(s, rho_h=0.0) for s in seeds] + [ep.aif(s, b0=0.0) for s in seeds]
+    stage_a += [ep.aif(s, **on4) for s in seeds] + [ep.aif(s, **off4) for s in seeds]
+    ep.run(stage_a + [Run("reactive", s) for s in seeds])
+
+    def score4(s):
+        on, off = ep.ours(s, **on4), ep.ours(s, **off4)
+        gap = float(np.mean(on["presence_belief"][: len(off["presence_belief"])]) - np.mean(off["presence_belief"]))
+        return 3 * (_collided(off) and _passed(on)) + 2 * (_collided(off) and not _collided(on)) + (on["outcome"] != off["outcome"]) + 0.1 * gap
+
+    T, react = ep.ours, ep.reactive
+    s4 = _pick(seeds, score4)
+    s1 = _pick(seeds, lambda s: 2 * (_collided(react(s)) and _passed(T(s))) + (_collided(react(s)) and not _collided(T(s))))
+    cand = lambda extreme: sorted(seeds, key=lambda s: -(2 * _collided(T(s, **extreme)) + _passed(T(s))))[:2]
+    c5, c6 = cand(dict(rho_h=0.0)), cand(dict(b0=0.0))
+    stage_b = [ep.aif(s, rho_h=v) for s in c5 for v in RHO_VALUES] + [ep.aif(s, b0=v) for s in c6 for v in B0_VALUES]
+    say("runs for figures 5, 6, 7")
+    ep.run(stage_b + [r for rs in fig7.values() for r in rs])
+
+    def score_sweep(key, values):
+        def score(s):
+            trs = [T(s, **{key: v}) for v in values]
+            return 2 * _collided(trs[0]) + sum(not _collided(t) for t in trs[1:]) + 0.5 * sum(_passed(t) for t in trs[1:])
+        return score
+
+    return dict(seeds=list(seeds), s1=s1, s4=s4, c5=c5, c6=c6, s5=_pick(c5, score_sweep("rho_h", RHO_VALUES)),
+                s6=_pick(c6, score_sweep("b0", B0_VALUES)))  # fmt: skip
+
+
+def _draw(ep: _Episodes, chosen: dict, fig7: dict, env: EnvParams, out: Path, seed: int) -> tuple[list[Path], dict]:
+    """Figures 1, 4, 5, 6 and 7 of the chosen seeds: (the files written, figures.json's record of each)."""
+    s1, s4, s5, s6 = chosen["s1"], chosen["s4"], chosen["s5"], chosen["s6"]
+    written: list[Path] = []
+    tr_on, tr_off = ep.ours(s4, b0=FIG4_B0), ep.ours(s4, b0=FIG4_B0, use_conditional_reset=False)
+    decisive4 = _collided(tr_off) and not _collided(tr_on)
+    seeds = f"{chosen['seeds'][0]}..{chosen['seeds'][-1]}"
+    note4 = "" if decisive4 else f"\n(no seed of {seeds} where the reset decides collision vs pass: the most telling one)"
+    written += figures.figure_4(tr_on, tr_off, out / "figure_4",
+                                f"Conditional reset, B0(z_p) = {FIG4_B0}, seed {s4} ({tr_on['mode']}): with {tr_on['outcome']}, "
+                                f"without {tr_off['outcome']}{note4}")  # fmt: skip
+    tr5 = [ep.ours(s5, rho_h=v) for v in RHO_VALUES]
+    written += figures.figure_5(tr5, RHO_VALUES, env, out / "figure_5",
+                                f"Hypothesis injection ratio, B0(z_p) = 0.8, seed {s5} ({tr5[0]['mode']})")  # fmt: skip
+    tr6 = [ep.ours(s6, b0=v) for v in B0_VALUES]
+    written += figures.figure_6(tr6, B0_VALUES, env, out / "figure_6",
+                                f"Initial presence belief, rho_H = 0.3, seed {s6} ({tr6[0]['mode']})")  # fmt: skip
+    grid = {name: ep.run(rs) for name, rs in fig7.items()}
+    written += figures.figure_7(grid, [c[0] for c in FIG7_CASES], env, out / "figure_7", f"Early vs late pedestrian, seed {seed}")
+    tr1r, tr1p = ep.reactive(s1), ep.ours(s1)
+    decisive1 = _collided(tr1r) and not _collided(tr1p)
+    note1 = "" if decisive1 else "\n(no seed where the reactive agent collides and ours does not: the most telling one)"
+    written += figures.figure_1(tr1r, tr1p, env, out / "figure_1",
+                                f"Reactive vs proactive, seed {s1} ({tr1p['mode']}){note1}")  # fmt: skip
+    record = {
+        "figure_1": {"seed": s1, "decisive": decisive1, "reactive": quote(tr1r), "active_inference": quote(tr1p)},
+        "figure_4": {"seed": s4, "b0": FIG4_B0, "decisive": decisive4, "with_reset": quote(tr_on), "without_reset": quote(tr_off)},
+        "figure_5": {"seed": s5, "candidates": chosen["c5"], "runs": {str(v): quote(t) for v, t in zip(RHO_VALUES, tr5)}},
+        "figure_6": {"seed": s6, "candidates": chosen["c6"], "runs": {str(v): quote(t) for v, t in zip(B0_VALUES, tr6)}},
+        "figure_7": {name: {c[0]: quote(t) for c, t in zip(FIG7_CASES, trs)} for name, trs in grid.items()},
+    }  # fmt: skip
+    return written, record
+
+
 def make_all(out_dir: Path | str, seed: int = 0, *, n_search: int = SEARCH_SEEDS, max_steps: int | None = None,
              batch_size: int = 8, agent_overrides: Mapping[str, Any] | None = None, animate: bool = True,
              progress=None) -> dict:  # fmt: skip
@@ -211,102 +313,26 @@ def make_all(out_dir: Path | str, seed: int = 0, *, n_search: int = SEARCH_SEEDS
     say = progress or (lambda msg: None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    base = dict(agent_overrides or {})
+    ep = _Episodes(agent_overrides or {}, max_steps, batch_size)
     seeds = list(range(seed, seed + n_search))
     env = make_params("random", **({} if max_steps is None else {"max_steps": int(max_steps)}))
-    cache: dict = {}
-
-    def run(runs: Sequence[Run]) -> list[dict]:
-        key = lambda r: (r.agent, r.seed, r.mode, tuple(sorted(r.agent_overrides.items())), tuple(sorted(r.env_overrides.items())))
-        todo = list({key(r): r for r in runs if key(r) not in cache}.values())
-        if todo:
-            for r, tr in zip(todo, run_many(todo, max_steps=max_steps, batch_size=batch_size)):
-                cache[key(r)] = tr
-        return [cache[key(r)] for r in runs]
-
-    def aif(s, **kw):
-        return _aif(s, **{**base, **kw})
-
-    # stage A: every seed, the runs that decide which seed each figure shows
+    fig7 = _fig7_runs(ep.base, seed)
     say(f"search: seeds {seeds[0]}..{seeds[-1]}")
-    on4 = dict(b0=FIG4_B0)
-    off4 = dict(b0=FIG4_B0, use_conditional_reset=False)
-    stage_a = [aif(s) for s in seeds] + [aif(s, rho_h=0.0) for s in seeds] + [aif(s, b0=0.0) for s in seeds]
-    stage_a += [aif(s, **on4) for s in seeds] + [aif(s, **off4) for s in seeds]
-    stage_a += [Run("reactive", s) for s in seeds]
-    run(stage_a)
-    T = lambda s, **kw: run([aif(s, **kw)])[0]
-    react = lambda s: run([Run("reactive", s)])[0]
-
-    # figure 4: without the reset it collides, with it it passes (else: outcomes differ, else the largest belief gap)
-    def score4(s):
-        on, off = T(s, **on4), T(s, **off4)
-        gap = float(np.mean(on["presence_belief"][: len(off["presence_belief"])]) - np.mean(off["presence_belief"]))
-        return 3 * (_collided(off) and _passed(on)) + 2 * (_collided(off) and not _collided(on)) + (on["outcome"] != off["outcome"]) + 0.1 * gap
-
-    s4 = _pick(seeds, score4)
-    # figure 1: reactive collides, active inference passes
-    s1 = _pick(seeds, lambda s: 2 * (_collided(react(s)) and _passed(T(s))) + (_collided(react(s)) and not _collided(T(s))))
-    # figures 5 / 6: the extreme value (0) collides and the default passes; the two best candidates get the middle values
-    cand = lambda extreme: sorted(seeds, key=lambda s: -(2 * _collided(T(s, **extreme)) + _passed(T(s))))[:2]
-    c5, c6 = cand(dict(rho_h=0.0)), cand(dict(b0=0.0))
-    stage_b = [aif(s, rho_h=v) for s in c5 for v in RHO_VALUES] + [aif(s, b0=v) for s in c6 for v in B0_VALUES]
-    fig7_runs = {name: [Run(name, seed, mode, dict(base) if name == "active_inference" else {}, ov, label)
-                        for label, mode, ov in FIG7_CASES] for name in registry.AGENTS}  # fmt: skip
-    say("runs for figures 5, 6, 7")
-    run(stage_b + [r for rs in fig7_runs.values() for r in rs])
-
-    def score_sweep(key, values):
-        def score(s):
-            trs = [T(s, **{key: v}) for v in values]
-            return 2 * _collided(trs[0]) + sum(not _collided(t) for t in trs[1:]) + 0.5 * sum(_passed(t) for t in trs[1:])
-        return score
-
-    s5 = _pick(c5, score_sweep("rho_h", RHO_VALUES))
-    s6 = _pick(c6, score_sweep("b0", B0_VALUES))
-
+    chosen = _search(ep, seeds, fig7, say)
     say("plotting")
-    written: list[Path] = []
-    tr_on, tr_off = T(s4, **on4), T(s4, **off4)
-    decisive4 = _collided(tr_off) and not _collided(tr_on)
-    note4 = "" if decisive4 else f"\n(no seed of {seeds[0]}..{seeds[-1]} where the reset decides collision vs pass: the most telling one)"
-    written += figures.figure_4(tr_on, tr_off, out / "figure_4",
-                                f"Conditional reset, B0(z_p) = {FIG4_B0}, seed {s4} ({tr_on['mode']}): with {tr_on['outcome']}, "
-                                f"without {tr_off['outcome']}{note4}")  # fmt: skip
-    tr5 = [T(s5, rho_h=v) for v in RHO_VALUES]
-    written += figures.figure_5(tr5, RHO_VALUES, env, out / "figure_5",
-                                f"Hypothesis injection ratio, B0(z_p) = 0.8, seed {s5} ({tr5[0]['mode']})")  # fmt: skip
-    tr6 = [T(s6, b0=v) for v in B0_VALUES]
-    written += figures.figure_6(tr6, B0_VALUES, env, out / "figure_6",
-                                f"Initial presence belief, rho_H = 0.3, seed {s6} ({tr6[0]['mode']})")  # fmt: skip
-    grid = {name: run(rs) for name, rs in fig7_runs.items()}
-    written += figures.figure_7(grid, [c[0] for c in FIG7_CASES], env, out / "figure_7", f"Early vs late pedestrian, seed {seed}")
-    tr1r, tr1p = react(s1), T(s1)
-    decisive1 = _collided(tr1r) and not _collided(tr1p)
-    note1 = "" if decisive1 else "\n(no seed where the reactive agent collides and ours does not: the most telling one)"
-    written += figures.figure_1(tr1r, tr1p, env, out / "figure_1",
-                                f"Reactive vs proactive, seed {s1} ({tr1p['mode']}){note1}")  # fmt: skip
+    written, figs = _draw(ep, chosen, fig7, env, out, seed)
     if animate:
         say("animation")
-        written += figures.animation(tr1p, env, out, "animation")
-
+        written += figures.animation(ep.ours(chosen["s1"]), env, out, "animation")
+    on4, off4 = dict(b0=FIG4_B0), dict(b0=FIG4_B0, use_conditional_reset=False)
     search = {
         "seeds": seeds,
-        **{f"{name}": {str(s): T(s, **kw)["outcome"] for s in seeds}
+        **{f"{name}": {str(s): ep.ours(s, **kw)["outcome"] for s in seeds}
            for name, kw in (("default", {}), ("rho_h=0", dict(rho_h=0.0)), ("b0=0", dict(b0=0.0)),
                             (f"b0={FIG4_B0}", on4), (f"b0={FIG4_B0},no_reset", off4))},
-        "reactive": {str(s): react(s)["outcome"] for s in seeds},
+        "reactive": {str(s): ep.reactive(s)["outcome"] for s in seeds},
     }  # fmt: skip
-    record = {
-        "seed": seed, "n_search": n_search, "agent_overrides": base, "max_steps": int(env.max_steps),
-        "figure_1": {"seed": s1, "decisive": decisive1, "reactive": quote(tr1r), "active_inference": quote(tr1p)},
-        "figure_4": {"seed": s4, "b0": FIG4_B0, "decisive": decisive4, "with_reset": quote(tr_on), "without_reset": quote(tr_off)},
-        "figure_5": {"seed": s5, "candidates": c5, "runs": {str(v): quote(t) for v, t in zip(RHO_VALUES, tr5)}},
-        "figure_6": {"seed": s6, "candidates": c6, "runs": {str(v): quote(t) for v, t in zip(B0_VALUES, tr6)}},
-        "figure_7": {name: {c[0]: quote(t) for c, t in zip(FIG7_CASES, trs)} for name, trs in grid.items()},
-        "search": search,
-        "files": sorted(p.name for p in written),
-        "wall_s": time.perf_counter() - t0,
-    }  # fmt: skip
+    record = {"seed": seed, "n_search": n_search, "agent_overrides": ep.base, "max_steps": int(env.max_steps), **figs,
+              "search": search, "files": sorted(p.name for p in written), "wall_s": time.perf_counter() - t0}  # fmt: skip
     aio.write_json(out / "figures.json", record)
     return record
