@@ -27,16 +27,10 @@ class OneLineErrors(TyperGroup):
 
 def parse_overrides(items: list[str] | None) -> dict:
     """``["dt_s=0.05", "max_steps=200"]`` -> ``{"dt_s": 0.05, "max_steps": 200}``: only split and convert
-    (``spec.parse_value``); names, types and ranges are checked by ``spec.world_items``."""
-    from aifdrive.evaluation.spec import parse_value
+    (``spec.parse_pairs``); names, types and ranges are checked by ``spec.world_items``."""
+    from aifdrive.evaluation.spec import parse_pairs
 
-    out: dict = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip():
-            raise ValueError(f"--param must look like NAME=VALUE; got {item!r}")
-        out[name.strip()] = parse_value(value)
-    return out
+    return parse_pairs(items, "--param", "NAME")
 
 
 def world_overrides(items: list[str] | None, mode_hint: str) -> dict:

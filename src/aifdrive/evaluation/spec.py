@@ -165,12 +165,18 @@ def parse_value(text: str) -> Any:
     return text
 
 
-def parse_set(items: Sequence[str] | None) -> dict:
-    """``["rho_h=0.1", "use_conditional_reset=false"]`` -> ``{"rho_h": 0.1, "use_conditional_reset": False}``."""
+def parse_pairs(items: Sequence[str] | None, option: str = "--set", name: str = "KEY") -> dict:
+    """``["rho_h=0.1", "use_conditional_reset=false"]`` -> ``{"rho_h": 0.1, "use_conditional_reset": False}``: only
+    split and convert (``parse_value``); ValueError naming ``option`` for an item that is not NAME=VALUE."""
     out = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--set must look like KEY=VALUE; got {item!r}")
+            raise ValueError(f"{option} must look like {name}=VALUE; got {item!r}")
         out[key.strip()] = parse_value(value)
     return out
+
+
+def parse_set(items: Sequence[str] | None) -> dict:
+    """--set KEY=VALUE items (``parse_pairs``)."""
+    return parse_pairs(items)

@@ -171,6 +171,7 @@ def quote(tr: Mapping) -> dict:
 RHO_VALUES = (0.0, 0.1, 0.3, 0.8)  # figure 5
 B0_VALUES = (0.0, 0.2, 0.4, 1.0)  # figure 6
 FIG4_B0 = 0.4  # the paper's figure 4a starts near 0.4
+FIG4_ON, FIG4_OFF = dict(b0=FIG4_B0), dict(b0=FIG4_B0, use_conditional_reset=False)  # with and without the reset
 # figure 7's two pedestrians: an early one (hesitant, activated 25 m ahead of the ego) and a late one
 # (sudden appearance, activated 10 m ahead): the ends of the paper's activation ranges
 FIG7_CASES = (
@@ -235,14 +236,13 @@ def _search(ep: _Episodes, seeds: Sequence[int], fig7: dict, say) -> dict:
     """The seed each figure shows: figure 4's (without the reset it collides, with it it passes; else outcomes
     differ; else the largest belief gap), figure 1's (reactive collides, ours passes), and for figures 5 and 6 the
     best of two candidates (the extreme value collides and the default passes) over the sweep's values."""
-    on4, off4 = dict(b0=FIG4_B0), dict(b0=FIG4_B0, use_conditional_reset=False)
     # stage A: every seed, the runs that decide which seed each figure shows
     stage_a = [ep.aif(s) for s in seeds] + [ep.aif(s, rho_h=0.0) for s in seeds] + [ep.aif(s, b0=0.0) for s in seeds]
-    stage_a += [ep.aif(s, **on4) for s in seeds] + [ep.aif(s, **off4) for s in seeds]
+    stage_a += [ep.aif(s, **FIG4_ON) for s in seeds] + [ep.aif(s, **FIG4_OFF) for s in seeds]
     ep.run(stage_a + [Run("reactive", s) for s in seeds])
 
     def score4(s):
-        on, off = ep.ours(s, **on4), ep.ours(s, **off4)
+        on, off = ep.ours(s, **FIG4_ON), ep.ours(s, **FIG4_OFF)
         gap = float(np.mean(on["presence_belief"][: len(off["presence_belief"])]) - np.mean(off["presence_belief"]))
         return 3 * (_collided(off) and _passed(on)) + 2 * (_collided(off) and not _collided(on)) + (on["outcome"] != off["outcome"]) + 0.1 * gap
 
@@ -269,7 +269,7 @@ def _draw(ep: _Episodes, chosen: dict, fig7: dict, env: EnvParams, out: Path, se
     """Figures 1, 4, 5, 6 and 7 of the chosen seeds: (the files written, figures.json's record of each)."""
     s1, s4, s5, s6 = chosen["s1"], chosen["s4"], chosen["s5"], chosen["s6"]
     written: list[Path] = []
-    tr_on, tr_off = ep.ours(s4, b0=FIG4_B0), ep.ours(s4, b0=FIG4_B0, use_conditional_reset=False)
+    tr_on, tr_off = ep.ours(s4, **FIG4_ON), ep.ours(s4, **FIG4_OFF)
     decisive4 = _collided(tr_off) and not _collided(tr_on)
     seeds = f"{chosen['seeds'][0]}..{chosen['seeds'][-1]}"
     note4 = "" if decisive4 else f"\n(no seed of {seeds} where the reset decides collision vs pass: the most telling one)"
@@ -324,12 +324,11 @@ def make_all(out_dir: Path | str, seed: int = 0, *, n_search: int = SEARCH_SEEDS
     if animate:
         say("animation")
         written += figures.animation(ep.ours(chosen["s1"]), env, out, "animation")
-    on4, off4 = dict(b0=FIG4_B0), dict(b0=FIG4_B0, use_conditional_reset=False)
     search = {
         "seeds": seeds,
         **{f"{name}": {str(s): ep.ours(s, **kw)["outcome"] for s in seeds}
            for name, kw in (("default", {}), ("rho_h=0", dict(rho_h=0.0)), ("b0=0", dict(b0=0.0)),
-                            (f"b0={FIG4_B0}", on4), (f"b0={FIG4_B0},no_reset", off4))},
+                            (f"b0={FIG4_B0}", FIG4_ON), (f"b0={FIG4_B0},no_reset", FIG4_OFF))},
         "reactive": {str(s): ep.reactive(s)["outcome"] for s in seeds},
     }  # fmt: skip
     record = {"seed": seed, "n_search": n_search, "agent_overrides": ep.base, "max_steps": int(env.max_steps), **figs,
