@@ -144,17 +144,11 @@ def _reverse_y(hp, seen: bool, vy_mps: float = 6.0):
     return np.asarray(xy[0, :, 1])
 
 
-def test_a_runner_who_turns_back_walks_back():
-    """A Reverse of a particle running across at 6 m/s comes back at reverse_max_speed_mps (3 m/s): after 3 s
-    it is moving back at about 3 m/s, not 6; with the cap off (0) it runs back at its own speed."""
-
-    def back_speed(hp):  # m/s over the last second of a 3 s rollout, towards the kerb
-        y = _reverse_y(hp, True)
-        return float(y[-11] - y[-1])
-
-    walks = hypotheses.HypothesisParams(runner_speed_mps=0.0)  # a runner in view may turn back
-    assert 2.7 < back_speed(walks) <= 3.0 + 1e-5
-    assert back_speed(dataclasses.replace(walks, reverse_max_speed_mps=0.0)) > 5.4
+def test_a_walker_who_turns_back_walks_back_at_its_own_speed():
+    """A Reverse of a particle crossing at 6 m/s comes back at its own speed: after 3 s it is moving back at
+    about 6 m/s (no cap from this world's walking speeds)."""
+    y = _reverse_y(hypotheses.HypothesisParams(runner_speed_mps=0.0), True)  # a runner in view may turn back
+    assert 5.4 < float(y[-11] - y[-1]) <= 6.0 + 1e-5  # m/s over the last second, towards the kerb
 
 
 def test_a_runner_in_view_does_not_turn_back():

@@ -470,15 +470,23 @@ def test_update_vmaps_over_a_batch_of_beliefs():
             np.testing.assert_allclose(np.asarray(got, np.float32), np.asarray(want, np.float32), rtol=1e-5, atol=1e-5)
 
 
-def test_a_pedestrian_seen_standing_settles_after_settle_s_and_a_step_away_resets_it():
+def test_a_pedestrian_seen_standing_walks_on_at_the_standing_priors_hazard_settles_and_a_step_away_resets_it():
     env = make_params("none")
-    bp = bl.BeliefParams(settle_s=1.0, settled_hazard_per_s=0.1)
+    bp = bl.BeliefParams()
     obs_at = lambda x, y, seen=1.0: jnp.array([0, 0, 10, 0, 0, 0, seen, x, y, 0], jnp.float32)
-    still, t, hazards = jnp.zeros(2), jnp.zeros(()), []
+    still, t, hazards, times = jnp.zeros(2), jnp.zeros(()), [], []
     for k in range(15):
         still, t, p = detections.settle(still, t, obs_at(12.0, -1.0 + 0.01 * k), env, bp)
         hazards.append(float(p.hazard_per_s))
-    assert hazards[:10] == [1.0] * 10 and hazards[11:] == [pytest.approx(0.1)] * 4
+        times.append(float(t))
+    assert hazards[0] == 1.0 and times[0] == 0.0  # the first detection: not yet seen standing
+    np.testing.assert_allclose(times, 0.1 * np.arange(15), atol=1e-5)
+    want = [float(detections.resume_hazard(jnp.float32(x), bp)) for x in times[1:]]
+    np.testing.assert_allclose(hazards[1:], want, rtol=1e-6)
+    # who has stood a while is likelier to stay: the hazard falls from ~1.4/s to under 0.05/s by 1.4 s
+    assert hazards[1] > 1.3 and hazards[5] < 1.0 and hazards[14] < 0.1
+    settled = [bool(detections.settled(jnp.float32(x), bp)) for x in times]
+    assert settled.index(True) == 10 and all(settled[10:])  # the fit settles at 0.98 s
     _, t_moved, p = detections.settle(still, t, obs_at(12.0, 0.0), env, bp)  # 1 m from where it stood
     assert float(t_moved) == 0.0 and float(p.hazard_per_s) == 1.0
     # a step without a detection (a miss) and a detection from the truck's shadow (clutter) leave the count
@@ -486,9 +494,26 @@ def test_a_pedestrian_seen_standing_settles_after_settle_s_and_a_step_away_reset
     assert float(t_missed) == float(t)
     _, t_shadow, _ = detections.settle(still, t, obs_at(float(env.occ_cx_m + 0.5 * env.occ_length_m + 0.5), float(env.occ_cy_m)), env, bp)
     assert float(t_shadow) == float(t)
-    off = bl.BeliefParams(settle_s=0.0)
-    assert detections.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # settle_s = 0: the constant hazard
-    assert bool(detections.settled(t, bp)) and not bool(detections.settled(t_moved, bp)) and not bool(detections.settled(t, off))
+    off = bl.BeliefParams(standing_prior=False)
+    assert detections.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # the paper's constant hazard
+    assert not bool(detections.settled(t, off)) and not bool(detections.settled(t_moved, bp))
+
+
+def test_with_a_constant_hazard_the_standing_prior_is_the_markov_model():
+    """pi = 0 and k = 1: S(tau) = exp(-tau / theta), h(tau) = 1 / theta at every tau, and the filter's predict
+    step with settle's hazard is the one with the constant hazard_per_s."""
+    env = make_params("random")
+    markov = bl.BeliefParams(stay_prob=0.0, stand_shape=1.0, stand_scale_s=0.5)
+    taus = jnp.linspace(0.0, 10.0, 101)
+    np.testing.assert_allclose(np.asarray(detections.resume_hazard(taus, markov)), 2.0, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(detections.stand_survival(taus, markov)), np.exp(-np.asarray(taus) / 0.5), rtol=1e-5, atol=1e-7)
+    obs = jnp.array([0, 0, 10, 0, 0, 0, 1.0, 12.0, -1.0, 0], jnp.float32)
+    _, _, hazard_of = detections.settle(jnp.array([12.0, -1.0]), jnp.float32(2.0), obs, env, markov)
+    key, belief = jax.random.PRNGKey(3), prior.init(jax.random.PRNGKey(4), env, BP)
+    got = bl.predict(key, belief, env, BP.replace(hazard_per_s=hazard_of.hazard_per_s))
+    want = bl.predict(key, belief, env, BP.replace(hazard_per_s=2.0))
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(np.asarray(g, np.float32), np.asarray(w, np.float32), rtol=1e-5, atol=1e-5)
 
 
 def _read_noise(noise_std_m, n_steps, bparams=BP, phantom_at=None, seed=0):

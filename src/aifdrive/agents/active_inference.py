@@ -56,13 +56,13 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
     return config.route_overrides(AIFParams(env=env), ("belief", "planner", "prefs", "hyp"), overrides)
 
 
-# The overrides that give the paper's open-loop planner: observation-aware planning, the settle rule and the noise
+# The overrides that give the paper's open-loop planner: observation-aware planning, the standing prior and the noise
 # reading off, and every passing option at its off value, on the open-loop planners' 0.4 s grid, with that planner's
 # filter (measurement noise 0.2 m; docs/model.md) and the paper's speed and collision price (PAPER_PREFERENCES); its
 # behaviour is tested in scripted situations (tests/test_behaviour.py).
-OPEN_LOOP = dict(observation_aware=False, settle_s=0.0, lateral_primitive_share=0.0, crawl_speed_mps=0.0,
+OPEN_LOOP = dict(observation_aware=False, standing_prior=False, lateral_primitive_share=0.0, crawl_speed_mps=0.0,
                  surge_until_settled=False, ahead_absorbing=True, lane_free_ahead_m=0.0, settled_rollout_factor=1.0,
-                 standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25, reverse_max_speed_mps=0.0,
+                 standing_rollout_stands=False, standoff_flat=False, edge_margin_m=0.25,
                  runner_speed_mps=0.0, returner_speed_mps=0.0, meas_std_m=0.2, noise_window=0,
                  **preferences.PAPER_PREFERENCES)  # fmt: skip
 

@@ -55,10 +55,17 @@ class BeliefParams:
                                    doc="rejection sampling of hidden anchors: candidates per particle")  # fmt: skip
     # -- behaviour (discrete hypotheses)
     hazard_per_s: float = ranged(1.0, 0.0, 100.0, doc="rate at which a standing pedestrian starts to cross")
-    settle_s: float = ranged(1.0, 0.0, 100.0, static=True,
-                             doc="a pedestrian seen standing this long has settled: its onset hazard becomes "
-                                 "settled_hazard_per_s (0: never; the paper's constant hazard)")  # fmt: skip
-    settled_hazard_per_s: float = ranged(0.02, 0.0, 100.0, doc="onset hazard of a settled pedestrian")
+    # the standing prior (docs/model.md, "Standing"): how long a pedestrian seen standing stays, a cure-rate
+    # gamma fitted to the standing spells of the suite's train split (benchmarks/standing_spells.py)
+    standing_prior: bool = ranged(True, static=True,
+                                  doc="the onset hazard of a pedestrian seen standing follows the standing prior; "
+                                      "False: the paper's constant hazard_per_s")  # fmt: skip
+    stay_prob: float = ranged(0.375, 0.0, 1.0, doc="pi: probability that a standing pedestrian never walks on")
+    stand_shape: float = ranged(1.20, 0.0, 100.0, open_lo=True, doc="k: gamma shape of the spells that end in a walk")
+    stand_scale_s: float = ranged(0.317, 0.0, 100.0, open_lo=True, doc="theta: their gamma scale")
+    settled_within_s: float = ranged(4.0, 0.0, 100.0, open_lo=True,
+                                     doc="settled: walks on within this long with probability under settled_prob")  # fmt: skip
+    settled_prob: float = ranged(0.1, 0.0, 1.0, doc="see settled_within_s")
     settle_radius_m: float = ranged(0.3, 0.0, 10.0, open_lo=True,
                                     doc="detections within this (or 3 meas_std_m) of where it has stood count as standing")  # fmt: skip
     stop_hazard_per_s: float = ranged(0.2, 0.0, 100.0, doc="rate at which a crossing pedestrian stops")
@@ -220,10 +227,6 @@ def sample_behaviour(key, crossing, cross_speed_mps, bparams: BeliefParams, env_
 def predict(key, belief: Belief, env_params: EnvParams, bparams: BeliefParams) -> Belief:
     """Prior belief: sample behaviour transitions, Kalman-predict every particle; weights carried over."""
     crossing, speed = sample_behaviour(key, belief.crossing, belief.cross_speed_mps, bparams, env_params)
-    # a pedestrian turning back stops once it is back at its refuge (else it would walk on into the
-    # shadow and, there, be immune to every later observation)
-    home = crossing & (speed < 0) & (belief.mean[:, 1] <= belief.anchor[:, 1])
-    crossing, speed = crossing & ~home, jnp.where(home, -speed, speed)
     F, B, Q = transition_matrices(bparams, env_params)
     u = target_speed(crossing, speed)[:, None] * B  # (N, 4)
     mean, cov = jax.vmap(kalman_predict, in_axes=(0, 0, None, 0, None))(belief.mean, belief.cov, F, u, Q)

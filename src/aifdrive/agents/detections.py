@@ -81,15 +81,15 @@ def adapt_noise(track: NoiseTrack, obs, env_params: EnvParams, bparams: BeliefPa
 
 
 def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefParams):
-    """How long the pedestrian has been seen standing, and the onset hazard that follows (semi-Markov:
-    a pedestrian who has stood in view for ``settle_s`` has settled and resumes at ``settled_hazard_per_s``).
-    Standing = detected within ``settle_radius_m``, or the sensor model's 3 ``meas_std_m`` if wider, of the
-    mean of the detections since the current standing began; a detection elsewhere in view starts a new
-    standing. A step without a detection in view (a miss, or a detection from the truck's shadow, which the
-    sensor model calls clutter where ``p_detect_hidden`` = 0) leaves the count as it is. still_xy_m (2,),
-    standing_s () the previous step's; obs (10,). Returns (still_xy_m, standing_s, BeliefParams with the
-    hazard to use); with ``settle_s`` = 0 nothing is tracked and the hazard stays ``hazard_per_s``."""
-    if bparams.settle_s <= 0:
+    """How long the pedestrian has been seen standing, and the onset hazard that follows from the standing
+    prior (``resume_hazard``; semi-Markov in the time stood). Standing = detected within ``settle_radius_m``,
+    or the sensor model's 3 ``meas_std_m`` if wider, of the mean of the detections since the current standing
+    began; a detection elsewhere in view starts a new standing. A step without a detection in view (a miss, or
+    a detection from the truck's shadow, which the sensor model calls clutter where ``p_detect_hidden`` = 0)
+    leaves the count as it is. still_xy_m (2,), standing_s () the previous step's; obs (10,). Returns
+    (still_xy_m, standing_s, BeliefParams with the hazard to use); without ``standing_prior`` nothing is
+    tracked and the hazard stays ``hazard_per_s``."""
+    if not bparams.standing_prior:
         return still_xy_m, standing_s, bparams
     o = split_obs(obs)
     seen = seen_in_view(obs, env_params, bparams)
@@ -99,12 +99,33 @@ def settle(still_xy_m, standing_s, obs, env_params: EnvParams, bparams: BeliefPa
     mean_xy = still_xy_m + (o.ped_xy_m - still_xy_m) / (n_seen + 1.0)
     standing_s = jnp.where(seen, jnp.where(near, standing_s + env_params.dt_s, 0.0), standing_s)
     still_xy_m = jnp.where(seen, jnp.where(near, mean_xy, o.ped_xy_m), still_xy_m)
-    hazard = jnp.where(settled(standing_s, bparams), bparams.settled_hazard_per_s, bparams.hazard_per_s)
+    hazard = jnp.where(standing_s > 0, resume_hazard(standing_s, bparams), bparams.hazard_per_s)
     return still_xy_m, standing_s, bparams.replace(hazard_per_s=hazard)
 
 
+def stand_survival(tau_s, bparams: BeliefParams):
+    """S(tau) = pi + (1 - pi) Q(k, tau / theta): P(a pedestrian seen standing for tau_s [s] still stands)."""
+    q = jax.scipy.special.gammaincc(bparams.stand_shape, jnp.maximum(tau_s, 0.0) / bparams.stand_scale_s)
+    return bparams.stay_prob + (1.0 - bparams.stay_prob) * q
+
+
+def resume_hazard(tau_s, bparams: BeliefParams):
+    """h(tau) = (1 - pi) f(tau) / S(tau) [1/s], f the gamma(k, theta) density: the rate at which a pedestrian
+    seen standing for tau_s walks on. pi = 0, k = 1 gives the constant 1 / theta (the Markov model)."""
+    k, theta = bparams.stand_shape, bparams.stand_scale_s
+    tau_s = jnp.maximum(tau_s, 1e-3)  # f(0) is 0 or infinite for k != 1
+    x = tau_s / theta
+    log_f = (k - 1.0) * jnp.log(x) - x - jax.scipy.special.gammaln(k) - jnp.log(theta)
+    return (1.0 - bparams.stay_prob) * jnp.exp(log_f) / stand_survival(tau_s, bparams)
+
+
 def settled(standing_s, bparams: BeliefParams):
-    """The pedestrian has settled (``settle``): seen standing for ``settle_s`` (never with ``settle_s`` = 0)."""
-    return (bparams.settle_s > 0) & (standing_s >= bparams.settle_s)
+    """The pedestrian has settled: seen standing so long that, by the standing prior, it walks on within
+    ``settled_within_s`` with probability under ``settled_prob`` (never without ``standing_prior``)."""
+    if not bparams.standing_prior:
+        return jnp.zeros(jnp.shape(standing_s), bool)
+    s_now = stand_survival(standing_s, bparams)
+    p_walk = (s_now - stand_survival(standing_s + bparams.settled_within_s, bparams)) / s_now
+    return (standing_s > 0) & (p_walk < bparams.settled_prob)
 
 

@@ -37,9 +37,6 @@ class HypothesisParams:
     surge_speed_mps: float = ranged(8.0, 0.0, 20.0, doc="the fastest pedestrian the agent imagines")
     p_surge: float = ranged(1 / 3, 0.0, 1.0, doc="share of injected maneuvers that are Surge (rest split Reverse/Freeze)")
     reverse_speed_mps: float = ranged(2.0, 0.0, 20.0, doc="speed of a Reverse when the particle stands still")
-    reverse_max_speed_mps: float = ranged(3.0, 0.0, 20.0,
-                                          doc="a Reverse walks back no faster than this (who turns back walks); "
-                                              "0: no cap, a moving particle's Reverse keeps its speed")
     runner_speed_mps: float = ranged(3.0, 0.0, 20.0,
                                      doc="a pedestrian in view crossing faster than this (the belief's mean) runs and does "
                                          "not turn back: its particles' Reverse freezes instead; 0: every one may")
@@ -135,8 +132,8 @@ def maneuver_speeds(key, belief: belief_lib.Belief, imagined: Imagined, hp: Hypo
 
     Normal particles keep their filtered lateral velocity; a standing one starts crossing after an
     Exp(rollout_hazard) waiting time (one draw per planning step; the hazard times ``settled_rollout_factor``
-    once the pedestrian has settled); injected ones switch to their maneuver at their onset (a Reverse at no
-    more than ``reverse_max_speed_mps``; a pedestrian seen running, faster than ``runner_speed_mps``, does not
+    once the pedestrian has settled); injected ones switch to their maneuver at their onset (a Reverse at the
+    particle's own speed; a pedestrian seen running, faster than ``runner_speed_mps``, does not
     turn back, and one seen walking back faster than ``returner_speed_mps`` does not set out again: the Reverse
     of its particles in view freezes; so does a settled one's standing in view unless ``settled_reverse``)."""
     n, seen_now, settled = belief.mean.shape[0], imagined.seen_now, imagined.settled
@@ -145,8 +142,6 @@ def maneuver_speeds(key, belief: belief_lib.Belief, imagined: Imagined, hp: Hypo
     vy_now = belief.mean[:, 3]
     surge = surge_speed(vy_now, seen_now, hp, settled)
     rev_speed = -jnp.where(jnp.abs(vy_now) > 0.1, vy_now, hp.reverse_speed_mps * jnp.ones_like(vy_now))
-    cap = jnp.where(hp.reverse_max_speed_mps > 0, hp.reverse_max_speed_mps, jnp.inf)
-    rev_speed = jnp.clip(rev_speed, -cap, cap)
     # who runs across is committed to it: a pedestrian seen running (the belief's mean crossing speed, not each
     # particle's, so that a walker's faster particles keep their Reverse) does not turn round now; nor does one
     # seen walking back to the kerb (faster than a hesitant step back) set out again

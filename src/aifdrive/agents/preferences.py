@@ -57,7 +57,7 @@ class Preferences:
     use_epistemic: bool = ranged(True, static=True)
     observation_aware: bool = ranged(True, static=True,
                                      doc="score each hypothesis's risk on the ego's reaction once it sees it "
-                                         "(contingency EFE); False, with settle_s = 0: the paper's open loop")
+                                         "(contingency EFE); False, with standing_prior off: the paper's open loop")
     reaction_delay_steps: int = ranged(3, 1, 100, static=True,
                                        doc="the reaction's first action is this many actions after the state in which a hypothesis is seen "
                                            "((d - 1) dt without braking)")
