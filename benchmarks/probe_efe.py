@@ -13,7 +13,7 @@ agent does), so the classes add up to the candidate's risk term.
 
     python benchmarks/probe_efe.py turning_back 7 8.0
     python benchmarks/probe_efe.py sudden_stop 2 10.0
-    python benchmarks/probe_efe.py sudden_stop 2 10.0 -- margin_speed_mps=0 settle_s=0  # without the rules
+    python benchmarks/probe_efe.py sudden_stop 2 10.0 -- margin_speed_mps=0 standing_prior=false  # without the rules
     python benchmarks/probe_efe.py sudden_stop seed=0 8.0 -- lane_std_m=2  # the default `aifdrive run`
 """
 

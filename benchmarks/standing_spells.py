@@ -1,6 +1,6 @@
 """How long does a pedestrian who stops in view stand before it walks again? The standing spells of the world's
-pedestrians on a split of the scenario suite, and a cure-rate gamma fit of their durations: the data for a
-duration prior that would replace the settle rule's constants (``settle_s``, ``settled_hazard_per_s``).
+pedestrians on a split of the scenario suite, and a cure-rate gamma fit of their durations: the agent's
+standing prior (``BeliefParams.stay_prob``, ``stand_shape``, ``stand_scale_s``; refit it here for another world).
 
     python benchmarks/standing_spells.py [--suite varied] [--split train] [--episodes-per-mode 133]
                                          [--ego-speed 4.0] [--seconds 20]

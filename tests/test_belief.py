@@ -212,14 +212,6 @@ def test_behaviour_transitions_follow_their_hazards():
     assert np.all(s[~c] == 3.0) and np.all(np.abs(s) == 3.0)  # a turn flips the speed; standing keeps |v|
 
 
-def test_a_pedestrian_turning_back_stops_at_its_refuge():
-    b = _two_particle_belief([[12.0, -3.0], [12.0, -3.0]], [[12.0, -3.1], [12.0, 0.0]], [1.0, 1.0], (True, True))
-    b = b._replace(cross_speed_mps=jnp.array([-2.0, -2.0]))
-    out = bl.predict(jax.random.PRNGKey(0), b, ENV, BP.replace(stop_hazard_per_s=0.0, turn_hazard_per_s=0.0))
-    np.testing.assert_array_equal(np.asarray(out.crossing), [False, True])
-    np.testing.assert_array_equal(np.asarray(out.cross_speed_mps), [2.0, -2.0])
-
-
 # ----------------------------------------------------------------------------------------------------
 # resampling and initial belief
 
@@ -369,14 +361,16 @@ def test_reset_keeps_presence_at_the_exact_posterior_and_without_it_belief_decay
     # with reset: stays near B0, at the exact posterior of an agent that knows hidden pedestrians stay hidden
     assert B_on.min() >= 0.75
     np.testing.assert_allclose(B_on.mean(0), exact[unresolved], atol=0.015)
-    # without: not seeing the crossing hypotheses emerge drains the belief towards 0 while nothing has
-    # been resolved: by the end of the unresolved approach its odds of presence are < 1/5 of the reset's
+    # without: not seeing the crossing hypotheses emerge drains the belief while nothing has been resolved:
+    # by the end of the unresolved approach its odds of presence are < 1/5 of the reset's (measured: at most
+    # 0.15). Hypotheses that turned back walk on into the shadow, out of reach of every observation, and hold
+    # B_t near 0.3 (measured: mean 0.31, at most 0.36; 0.23 once the hiding place is in view)
     last = np.flatnonzero(unresolved)[-1]
     assert np.all(np.diff(B_off.mean(0)) <= 1e-3)  # decays (on average) throughout
-    assert B_off[:, -1].mean() < 0.25 and B_off[:, -1].max() < 0.35
+    assert B_off[:, -1].mean() < 0.4 and B_off[:, -1].max() < 0.45
     odds = lambda p: p / (1.0 - p)
     assert np.all(odds(off["B"][:, last]) < 0.2 * odds(on["B"][:, last]))
-    assert off["B"][:, -1].mean() < 0.1  # and on towards 0 as the hiding place comes into view
+    assert off["B"][:, -1].mean() < 0.3  # and lower still as the hiding place comes into view
 
 
 def test_presence_falls_when_the_hiding_place_is_seen_empty(run_episodes):
