@@ -4,7 +4,7 @@ and what the collision risk of a few fixed candidates is made of, particle class
 The episode is ``aifdrive evaluate --seed 0``'s episode EPISODE of MODE, or with EPISODE ``seed=S`` the
 episode of ``aifdrive run --mode MODE --seed S``; world parameters after the time,
 agent parameters after ``--`` (as ``benchmarks/world_variants.py``). At T_S the agent's own step is
-repeated (belief update with the settling rule, injection, rollouts) and every candidate is scored by its
+repeated (belief update with the standing prior, injection, rollouts) and every candidate is scored by its
 cost function; the filter's lateral velocity is printed as weighted quantiles beside the pedestrian's.
 Classes: normal standing / normal walking (|v_y| > 0.3 m/s in the filter) / Surge / Reverse / Freeze, each
 split into seen and hidden now; each class's "collision + contingency" is the risk term with only that

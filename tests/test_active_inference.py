@@ -144,7 +144,7 @@ def _reverse_y(hp, seen: bool, vy_mps: float = 6.0):
     return np.asarray(xy[0, :, 1])
 
 
-def test_a_walker_who_turns_back_walks_back_at_its_own_speed():
+def test_a_particle_that_turns_back_walks_back_at_its_own_speed():
     """A Reverse of a particle crossing at 6 m/s comes back at its own speed: after 3 s it is moving back at
     about 6 m/s (no cap from this world's walking speeds)."""
     y = _reverse_y(hypotheses.HypothesisParams(runner_speed_mps=0.0), True)  # a runner in view may turn back

@@ -81,8 +81,8 @@ def test_one_phantom_in_the_lane_costs_little_time_where_a_filter_without_clutte
     it, it costs ours under 1 s of time to the goal on average, because the Bernoulli update weighs it against
     clutter (measured: -0.55 ± 0.67 s). Told there is no clutter (``clutter_rate_per_step`` ~ 0, one compile: it
     is data), the same filter takes it for the pedestrian and loses more than 1 s more than ours (measured:
-    +1.45 ± 0.72 s, paired against ours +2.00 ± 0.76 s); ``benchmarks/one_phantom.py`` has the other places and
-    steps."""
+    +1.45 ± 0.72 s; its loss minus ours, seed by seed: +2.00 ± 0.76 s); ``benchmarks/one_phantom.py`` has the
+    other places and steps."""
     n_steps = 150
     agent = active_inference.make(ENV)
     run = scripted.closed_loop(agent, n_steps)

@@ -477,7 +477,7 @@ def test_a_pedestrian_seen_standing_walks_on_at_the_standing_priors_hazard_settl
     np.testing.assert_allclose(times, 0.1 * np.arange(15), atol=1e-5)
     want = [float(detections.resume_hazard(jnp.float32(x), bp)) for x in times[1:]]
     np.testing.assert_allclose(hazards[1:], want, rtol=1e-6)
-    # who has stood a while is likelier to stay: the hazard falls from ~1.4/s to under 0.05/s by 1.4 s
+    # who has stood a while is likelier to stay: the hazard falls from ~1.4/s to under 0.1/s by 1.4 s
     assert hazards[1] > 1.3 and hazards[5] < 1.0 and hazards[14] < 0.1
     settled = [bool(detections.settled(jnp.float32(x), bp)) for x in times]
     assert settled.index(True) == 10 and all(settled[10:])  # the fit settles at 0.98 s
@@ -491,6 +491,19 @@ def test_a_pedestrian_seen_standing_walks_on_at_the_standing_priors_hazard_settl
     off = bl.BeliefParams(standing_prior=False)
     assert detections.settle(still, t, obs_at(12.0, -0.86), env, off)[2] is off  # the paper's constant hazard
     assert not bool(detections.settled(t, off)) and not bool(detections.settled(t_moved, bp))
+
+
+def test_the_standing_priors_hazard_is_minus_the_slope_of_its_log_survival():
+    """h(tau) = -d log S / d tau for the fitted prior (pi, k != 1 at work), and finite far into the tail, where
+    a prior with pi = 0 has S = 0 in float32 and the gamma's hazard tends to 1 / theta."""
+    bp = bl.BeliefParams()
+    taus = jnp.linspace(0.1, 6.0, 60)
+    eps = 1e-3
+    slope = -(jnp.log(detections.stand_survival(taus + eps, bp)) - jnp.log(detections.stand_survival(taus - eps, bp))) / (2 * eps)
+    np.testing.assert_allclose(np.asarray(detections.resume_hazard(taus, bp)), np.asarray(slope), rtol=0.02, atol=2e-3)
+    tail = bp.replace(stay_prob=0.0, stand_shape=2.0, stand_scale_s=0.1)
+    h = np.asarray(detections.resume_hazard(jnp.array([5.0, 50.0, 500.0]), tail))
+    assert np.all(np.isfinite(h)) and np.all(h > 0.0) and h[-1] == pytest.approx(10.0)
 
 
 def test_with_a_constant_hazard_the_standing_prior_is_the_markov_model():

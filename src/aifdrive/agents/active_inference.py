@@ -71,7 +71,7 @@ class AIFState(NamedTuple):
     belief: belief_lib.Belief
     plan_mps2: jax.Array  # (T, 2) last plan, warm start of the next
     step: jax.Array  # int
-    still_xy_m: jax.Array  # (2,) where the pedestrian's current standing began (belief.settle)
+    still_xy_m: jax.Array  # (2,) where the pedestrian's current standing began (detections.settle)
     standing_s: jax.Array  # () how long it has been seen standing there
     noise: detections.NoiseTrack  # the sensor's noise read from the detections (belief.adapt_noise)
 

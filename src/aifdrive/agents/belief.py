@@ -55,7 +55,7 @@ class BeliefParams:
                                    doc="rejection sampling of hidden anchors: candidates per particle")  # fmt: skip
     # -- behaviour (discrete hypotheses)
     hazard_per_s: float = ranged(1.0, 0.0, 100.0, doc="rate at which a standing pedestrian starts to cross")
-    # the standing prior (docs/model.md, "Standing"): how long a pedestrian seen standing stays, a cure-rate
+    # the standing prior (docs/model.md, "Standing prior"): how long a pedestrian seen standing stays, a cure-rate
     # gamma fitted to the standing spells of the suite's train split (benchmarks/standing_spells.py)
     standing_prior: bool = ranged(True, static=True,
                                   doc="the onset hazard of a pedestrian seen standing follows the standing prior; "

@@ -116,7 +116,10 @@ def resume_hazard(tau_s, bparams: BeliefParams):
     tau_s = jnp.maximum(tau_s, 1e-3)  # f(0) is 0 or infinite for k != 1
     x = tau_s / theta
     log_f = (k - 1.0) * jnp.log(x) - x - jax.scipy.special.gammaln(k) - jnp.log(theta)
-    return (1.0 - bparams.stay_prob) * jnp.exp(log_f) / stand_survival(tau_s, bparams)
+    s = stand_survival(tau_s, bparams)
+    # with pi = 0, S and f both underflow far into the tail, where the gamma's hazard is 1 / theta
+    lives = s > 1e-30
+    return jnp.where(lives, (1.0 - bparams.stay_prob) * jnp.exp(log_f) / jnp.where(lives, s, 1.0), 1.0 / theta)
 
 
 def settled(standing_s, bparams: BeliefParams):

@@ -48,7 +48,7 @@ class HypothesisParams:
                                          doc="rate at which a standing normal particle starts to cross in a rollout")
     settled_rollout_factor: float = ranged(0.1, 0.0, 1.0,
                                            doc="rollout_hazard_per_s is multiplied by this once the pedestrian has "
-                                               "settled (detections.settle)")
+                                               "settled (detections.settled)")
     standing_rollout_stands: bool = ranged(True, static=True,
                                            doc="True: a normal standing particle's rollout relaxes to rest until its "
                                                "onset (the filter's own standing model); False: it holds its filtered "
@@ -59,9 +59,9 @@ class HypothesisParams:
                                        doc="True: a standing particle the ego sees now may also dart out now (else it freezes)")
     surge_until_settled: bool = ranged(True, static=True,
                                        doc="True: a standing particle in view may still dart out now until the "
-                                           "pedestrian has settled (detections.settle); then its Surge freezes")
+                                           "pedestrian has settled (detections.settled); then its Surge freezes")
     settled_reverse: bool = ranged(False, static=True,
-                                   doc="True: a settled pedestrian (detections.settle) in view may still walk back now "
+                                   doc="True: a settled pedestrian (detections.settled) in view may still walk back now "
                                        "(else the Reverse of its standing particles in view freezes)")
     use_hypothesis_injection: bool = ranged(True, static=True)
 
@@ -111,7 +111,7 @@ class Imagined(NamedTuple):
     maneuver: jax.Array  # (N,) int: NORMAL, SURGE, REVERSE or FREEZE (``inject``)
     onset_s: jax.Array  # (N,) when the maneuver starts
     seen_now: jax.Array  # (N,) bool: the particle's position is in the ego's view now
-    settled: jax.Array  # () bool: the pedestrian has settled (``detections.settle``)
+    settled: jax.Array  # () bool: the pedestrian has settled (``detections.settled``)
 
 
 class Speeds(NamedTuple):
