@@ -6,7 +6,7 @@ and corners, far away; velocities up to +-V_IN_MPS; random SPD covariances from 
 metres; degenerate weights) stepped through STEPS updates with random observations (detection or not,
 measurements near a particle, far from all, on the truck's edges, inside it; collision flags), ego poses
 (anywhere on the road, some inside the truck) and filter parameters (meas_std_m up to its bound 10 m,
-process noise up to 30 m/s^2, p_detect up to 1, p_detect_hidden, clutter rate (0 included) and area, latency,
+process noise up to 30 m/s^2, p_detect up to 1, p_detect_hidden, clutter rate (0 included) and area,
 birth_prob from their ranges).
 
 Invariants (the tolerances are float32's):
@@ -92,7 +92,6 @@ def random_params(key):
         p_detect_hidden=jnp.where(d() < 0.5, 0.0, p_detect * d.log((), 1e-4, 1.0)),
         clutter_rate_per_step=jnp.where(d() < 0.2, 0.0, d.log((), 1e-4, 5.0)),
         clutter_area_m2=d.log((), 1.0, 1e5),
-        latency_s=jnp.where(d() < 0.5, 0.0, d((), 0.0, 0.5)),
         birth_prob=jnp.where(d() < 0.2, 0.0, d.log((), 1e-4, 0.5)),
     )
 

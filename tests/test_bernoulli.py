@@ -2,7 +2,7 @@
 detection: on a detection step against Stone Soup's ``BernoulliParticleUpdater`` (same particles, weights,
 visibility-informed p_D, clutter and noise), on a step without one against the closed form (Stone Soup
 skips the update on an empty scan). Also: a phantom in the truck's shadow leaves the belief and the driver
-as they were, and the agent's latency model conditions on x - latency v."""
+as they were."""
 
 from __future__ import annotations
 
@@ -121,22 +121,6 @@ def test_no_detection_update_is_the_closed_form(seed):
     np.testing.assert_allclose(float(bl.presence_probability(out)), r * (1 - i1) / (1 - r * i1), atol=1e-6)
     want = s * (1 - p_d)
     np.testing.assert_allclose(w_out[target] / w_out[target].sum(), want / want.sum(), atol=1e-6)
-
-
-def test_the_latency_model_conditions_on_the_position_a_lag_ago():
-    rng = np.random.default_rng(0)
-    lag = 0.3
-    mean = rng.normal(size=(5, 4)).astype(np.float32)
-    a = rng.normal(size=(5, 4, 4))
-    cov = (a @ np.swapaxes(a, -1, -2) + np.eye(4)).astype(np.float32)
-    y = jnp.array([0.3, -0.2], jnp.float32)
-    H, R = bl.observation_matrices(bl.BeliefParams(latency_s=lag, meas_std_m=0.4))
-    np.testing.assert_allclose(np.asarray(H), [[1, 0, -lag, 0], [0, 1, 0, -lag]], atol=1e-7)
-    got = filtering.condition_on_position(jnp.asarray(mean), jnp.asarray(cov), y, R, lag)
-    for i in range(5):
-        want = filtering.kalman_condition(jnp.asarray(mean[i]), jnp.asarray(cov[i]), y, H, R)
-        for g, w_ in zip(got, want):
-            np.testing.assert_allclose(np.asarray(g[i]), np.asarray(w_), rtol=2e-4, atol=2e-5)
 
 
 def test_one_phantom_in_the_shadow_leaves_belief_and_speed_as_they_were():

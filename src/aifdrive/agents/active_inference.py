@@ -53,7 +53,14 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
     env = env or EnvParams()
     if config.is_concrete(env):
         efe.check_eye_above_occluder(env)
-    return config.route_overrides(AIFParams(env=env), ("belief", "planner", "prefs", "hyp"), overrides)
+    params = config.route_overrides(AIFParams(env=env), ("belief", "planner", "prefs", "hyp"), overrides)
+    if config.is_concrete(env) and round(params.belief.latency_s / env.dt_s) > MAX_LATENCY_STEPS:
+        raise ValueError(f"latency_s must be at most {MAX_LATENCY_STEPS} steps of dt_s = {env.dt_s:g} s "
+                         f"([0, {MAX_LATENCY_STEPS * env.dt_s:g}] s); got {params.belief.latency_s:g}")
+    return params
+
+
+MAX_LATENCY_STEPS = 15  # the ego positions the agent keeps (AIFState.ego_xy_hist_m): a detection's age at most
 
 
 # The overrides that give the paper's open-loop planner: observation-aware planning, the standing prior and the noise
@@ -74,6 +81,7 @@ class AIFState(NamedTuple):
     still_xy_m: jax.Array  # (2,) where the pedestrian's current standing began (detections.settle)
     standing_s: jax.Array  # () how long it has been seen standing there
     noise: detections.NoiseTrack  # the sensor's noise read from the detections (belief.adapt_noise)
+    ego_xy_hist_m: jax.Array  # (MAX_LATENCY_STEPS + 1, 2) the ego's last positions, newest first: where each detection was taken
 
 
 def init(key, params: AIFParams) -> AIFState:
@@ -84,6 +92,7 @@ def init(key, params: AIFParams) -> AIFState:
         still_xy_m=jnp.zeros(2, jnp.float32),
         standing_s=jnp.zeros((), jnp.float32),
         noise=detections.init_noise_track(params.belief),
+        ego_xy_hist_m=jnp.zeros((MAX_LATENCY_STEPS + 1, 2), jnp.float32),
     )
 
 
@@ -106,10 +115,17 @@ class _Step(NamedTuple):
 def _step(key, state: AIFState, obs, params: AIFParams) -> _Step:
     k_upd, k_inj, k_roll, k_plan = jax.random.split(key, 4)
     env, pp = params.env, params.planner
-    noise, bp = detections.adapt_noise(state.noise, obs, env, params.belief)
-    still_xy, standing_s, bp = detections.settle(state.still_xy_m, state.standing_s, obs, env, bp)
-    bel = belief_lib.update(k_upd, state.belief, obs, env, bp)
     ego_xy, ego_v = obs[0:2], obs[2:4]
+    # a detection latency_s old was taken from where the ego was then: the filter reads it from there and tracks the
+    # pedestrian as it was then; the planner extrapolates the particles to now (belief.extrapolate)
+    hist = jnp.concatenate([ego_xy[None], state.ego_xy_hist_m[:-1]])
+    hist = jnp.where(state.step == 0, jnp.broadcast_to(ego_xy, hist.shape), hist)
+    lag = belief_lib.latency_steps(params.belief, env)
+    obs_then = obs.at[0:2].set(hist[jnp.minimum(lag, MAX_LATENCY_STEPS)])
+    noise, bp = detections.adapt_noise(state.noise, obs_then, env, params.belief)
+    still_xy, standing_s, bp = detections.settle(state.still_xy_m, state.standing_s, obs_then, env, bp)
+    bel_then = belief_lib.update(k_upd, state.belief, obs_then, env, bp)
+    bel = belief_lib.extrapolate(bel_then, lag, params.belief, env)
     # B'_t: the planner's temporary copy with injected maneuvers; the belief itself is untouched
     maneuver, onset_s = hypotheses.inject(k_inj, bel.mean.shape[0], params.hyp)
     seen_now = scenario.visible(ego_xy, bel.mean[:, :2], env)
@@ -131,7 +147,7 @@ def _step(key, state: AIFState, obs, params: AIFParams) -> _Step:
         "maneuver": maneuver,
         **{f"efe_{k}": v for k, v in terms.items()},
     }
-    new_state = AIFState(bel, res.actions_mps2, state.step + 1, still_xy, standing_s, noise)
+    new_state = AIFState(bel_then, res.actions_mps2, state.step + 1, still_xy, standing_s, noise, hist)
     return _Step(res.actions_mps2[0], new_state, info, res, ego_xy, ego_v, bel, ped_xy, ped_weight, seen_now, expected)
 
 

@@ -89,7 +89,8 @@ class BeliefParams:
     clutter_rate_per_step: float = ranged(0.05, 0.0, 100.0, doc="Poisson rate of false detections per step")
     clutter_area_m2: float = ranged(400.0, 0.0, 1e8, open_lo=True,
                                     doc="area the sensor reports in: clutter and births are uniform over it")  # fmt: skip
-    latency_s: float = ranged(0.0, 0.0, 10.0, doc="age of a detection: it measures x - latency * v")
+    latency_s: float = ranged(0.0, 0.0, 1.5, doc="age of a detection: the filter tracks the pedestrian as it was "
+                                                   "then, the planner extrapolates its particles to now (extrapolate)")
     gate_sigma: float = ranged(10.0, 0.0, 1e3, open_lo=True,
                                doc="validation gate: a detection farther than this many sigma (Mahalanobis) is never a particle's own")  # fmt: skip
     collision_obs_error: float = ranged(0.01, 0.0, 0.5, open_lo=True, doc="P(o_c differs from the predicted collision)")
@@ -189,11 +190,26 @@ def mean_dynamics(mean, crossing, cross_speed_mps, bparams: BeliefParams, env_pa
 
 
 def observation_matrices(bparams: BeliefParams):
-    """H (2, 4): a detection ``latency_s`` old measures the position then, x - latency v (constant velocity
-    over the delay); R (2, 2) the agent's measurement noise."""
-    lag = jnp.asarray(bparams.latency_s, jnp.float32)
-    H = jnp.concatenate([jnp.eye(2, dtype=jnp.float32), -lag * jnp.eye(2, dtype=jnp.float32)], axis=1)
+    """H (2, 4): a detection measures the position (of the time it was taken: ``extrapolate``); R (2, 2) the
+    agent's measurement noise."""
+    H = jnp.concatenate([jnp.eye(2, dtype=jnp.float32), jnp.zeros((2, 2), jnp.float32)], axis=1)
     return H, jnp.eye(2, dtype=jnp.float32) * bparams.meas_std_m**2
+
+
+def latency_steps(bparams: BeliefParams, env_params: EnvParams):
+    """() int32: the detection's age ``latency_s`` in whole steps of the world's ``dt_s``."""
+    return jnp.round(bparams.latency_s / env_params.dt_s).astype(jnp.int32)
+
+
+def extrapolate(belief: Belief, n_steps, bparams: BeliefParams, env_params: EnvParams) -> Belief:
+    """The belief ``n_steps`` (() int, traced) on, means only, under the mean dynamics with each particle's mode held:
+    where particles filtered on a detection ``n_steps`` old are now. 0 steps: the belief itself.
+
+    Why: with a latency the filter conditions each detection on the state of its own time, exactly (H = [I, 0]),
+    and only the planner, which needs the present, predicts on; conditioning the present state on an old position
+    through constant velocity (x - latency v) reads a walker's start or stop as a jump in its velocity."""
+    step = lambda _, mean: mean_dynamics(mean, belief.crossing, belief.cross_speed_mps, bparams, env_params)
+    return belief._replace(mean=jax.lax.fori_loop(0, n_steps, step, belief.mean))
 
 
 def anchor_cov(bparams: BeliefParams):
@@ -406,7 +422,7 @@ def correct_with_info(key, belief: Belief, obs, env_params: EnvParams, bparams: 
     o_p_pred, o_r = predicted_observation(belief, o.ego_xy_m, env_params)
     # a reset particle moves to its anchor, hidden like the position it leaves (o_r = 0): o_p_pred stands
     bel, reset = conditional_reset(belief, o.o_p, o_r, bparams)
-    cond = condition_on_position(bel.mean, bel.cov, o.ped_xy_m, observation_matrices(bparams)[1], bparams.latency_s)
+    cond = condition_on_position(bel.mean, bel.cov, o.ped_xy_m, observation_matrices(bparams)[1])
     ll, p_own = log_likelihood(bel, o_p_pred, cond, o, env_params, bparams)
     # the z=1 particles that the sampled association (own pedestrian vs clutter) gives the detection to
     bel = kalman_update(bel, cond.mean, cond.cov, o.o_p & (bel.z > 0.5) & (u[:n] < p_own))

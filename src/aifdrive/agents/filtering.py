@@ -49,21 +49,20 @@ class Conditioned(NamedTuple):
     maha: jax.Array  # (N,) squared Mahalanobis distance of the innovation
 
 
-def condition_on_position(mean, cov, y, R, lag_s=0.0) -> Conditioned:
-    """``kalman_condition`` of (x, y, vx, vy) states on a position measured ``lag_s`` ago
-    (H = [I2, -lag_s I2]: constant velocity over the lag; 0 gives the position), with the 2 x 2 solve
+def condition_on_position(mean, cov, y, R) -> Conditioned:
+    """``kalman_condition`` of (x, y, vx, vy) states on their position (H = [I2, 0]), with the 2 x 2 solve
     written out (fast under vmap on a CPU).
 
-    Batched: mean (N, 4), cov (N, 4, 4), y (2,), R (2, 2), lag_s scalar.
+    Batched: mean (N, 4), cov (N, 4, 4), y (2,), R (2, 2).
     """
-    PHt = cov[:, :, :2] - lag_s * cov[:, :, 2:]  # (N, 4, 2)
-    S = PHt[:, :2] - lag_s * PHt[:, 2:] + R
+    PHt = cov[:, :, :2]  # (N, 4, 2)
+    S = PHt[:, :2] + R
     det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
     S_inv = jnp.stack([jnp.stack([S[:, 1, 1], -S[:, 0, 1]], -1), jnp.stack([-S[:, 1, 0], S[:, 0, 0]], -1)], -2)
     S_inv = S_inv / det[:, None, None]
-    r = y - (mean[:, :2] - lag_s * mean[:, 2:])
+    r = y - mean[:, :2]
     K = PHt @ S_inv  # (N, 4, 2)
-    KH = jnp.concatenate([K, -lag_s * K], axis=-1)  # (N, 4, 4)
+    KH = jnp.concatenate([K, jnp.zeros_like(K)], axis=-1)  # (N, 4, 4)
     I_KH = jnp.eye(4, dtype=cov.dtype) - KH
     cov_new = I_KH @ cov @ jnp.swapaxes(I_KH, -1, -2) + K @ R @ jnp.swapaxes(K, -1, -2)
     cov_new = 0.5 * (cov_new + jnp.swapaxes(cov_new, -1, -2)) + _JITTER * jnp.eye(4, dtype=cov.dtype)
