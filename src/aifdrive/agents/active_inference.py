@@ -54,7 +54,7 @@ def make_params(env: EnvParams | None = None, **overrides) -> AIFParams:
     if config.is_concrete(env):
         efe.check_eye_above_occluder(env)
     params = config.route_overrides(AIFParams(env=env), ("belief", "planner", "prefs", "hyp"), overrides)
-    if config.is_concrete(env) and round(params.belief.latency_s / env.dt_s) > MAX_LATENCY_STEPS:
+    if config.is_concrete(env) and int(belief_lib.latency_steps(params.belief, env)) > MAX_LATENCY_STEPS:
         raise ValueError(f"latency_s must be at most {MAX_LATENCY_STEPS} steps of dt_s = {env.dt_s:g} s "
                          f"([0, {MAX_LATENCY_STEPS * env.dt_s:g}] s); got {params.belief.latency_s:g}")
     return params
